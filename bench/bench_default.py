@@ -1,12 +1,16 @@
 """Median microseconds per evaluation of the default law (holonomic BLF + lag-aware CBF filter).
 
-For each obstacle count m the law is timed three ways: forced pure-Python scalar path, forced
-numpy path, and the automatic choice (numpy from `HolonomicParams.numpy_min_obstacles` /
-`SafetyParams.numpy_min_obstacles` on). Obstacles are scattered 2-12 m around the vehicle for
-m <= 10 and at the same density for larger m (shell radius 12 (m/10)^(1/3) m); the vehicle
-moves at 1.6 m/s. Time is process CPU time (the machine is shared), median of 15 batches; with
-``--repeat K`` every cell is measured K times and keeps its lowest median. The ``target``
-column is the issue's budget (10 us for m <= 10, 100 us for m = 1000).
+For each obstacle count m the law is timed four ways: the compiled kernel (the default,
+`SafetyParams.compiled`, `companion/control/kernel.py`), and the Python reference with its
+forced pure-Python scalar path, its forced numpy path, and its automatic choice (numpy from
+`HolonomicParams.numpy_min_obstacles` / `SafetyParams.numpy_min_obstacles` on). The time to
+load (or, in a fresh install, compile) the kernel is printed once.
+
+Obstacles are scattered 2-12 m around the vehicle for m <= 10 and at the same density for larger m
+(shell radius 12 (m/10)^(1/3) m); the vehicle moves at 1.6 m/s. Time is process CPU time (the
+machine is shared), median of 15 batches; with ``--repeat K`` every cell is measured K times and
+keeps its lowest median. The ``target`` column is the issue's budget (10 us for m <= 10, 100 us for
+m = 1000), met by the ``compiled`` column.
 
 Usage: .venv/bin/python bench/bench_default.py [--m 1,3,10,100,1000] [--repeat K] [--json]
 """
@@ -24,6 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from companion.control import kernel
 from companion.control.base import VehicleLimits
 from companion.control.holonomic import HolonomicBLF, HolonomicParams
 from companion.control.safety import SafetyFilter, SafetyParams
@@ -48,13 +53,16 @@ def _case(m: int, seed: int = 0) -> tuple[VehicleState, Obstacles, Goal]:
     return state, obs, Goal(vec3(8.0, 3.0, -1.0), 0.0)
 
 
-def _law(threshold: int) -> SafetyFilter:  # type: ignore[type-arg]
+def _law(threshold: int, *, compiled: bool = False) -> SafetyFilter:  # type: ignore[type-arg]
     lim = VehicleLimits()
-    return SafetyFilter(
+    law: SafetyFilter = SafetyFilter(  # type: ignore[type-arg]
         HolonomicBLF(HolonomicParams(numpy_min_obstacles=threshold), lim),
-        SafetyParams(numpy_min_obstacles=threshold),
+        SafetyParams(numpy_min_obstacles=threshold, compiled=compiled),
         lim,
     )
+    if compiled and law.backend != "compiled":
+        raise SystemExit("numba is not importable: the compiled kernel cannot be measured")
+    return law
 
 
 def median_us(law: SafetyFilter, m: int, batches: int = 15) -> float:  # type: ignore[type-arg]
@@ -88,15 +96,20 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     auto = HolonomicParams().numpy_min_obstacles
+    t0 = time.perf_counter()
+    kernel.load_kernel()
+    load_s = time.perf_counter() - t0
     rows = []
     for m in (int(x) for x in args.m.split(",")):
+        compiled = min(median_us(_law(auto, compiled=True), m) for _ in range(args.repeat))
         scalar = min(median_us(_law(10**9), m) for _ in range(args.repeat))
         vector = min(median_us(_law(1), m) for _ in range(args.repeat))
         chosen = min(median_us(_law(auto), m) for _ in range(args.repeat))
         rows.append(
             {
                 "m": m,
-                "path": "numpy" if m >= auto else "scalar",
+                "compiled_us": round(compiled, 2),
+                "python_path": "numpy" if m >= auto else "scalar",
                 "scalar_us": round(scalar, 2),
                 "numpy_us": round(vector, 2),
                 "auto_us": round(chosen, 2),
@@ -104,15 +117,20 @@ def main() -> int:
             }
         )
     if args.json:
-        print(json.dumps({"numpy_min_obstacles": auto, "rows": rows}, indent=2))
+        out = {"numpy_min_obstacles": auto, "kernel_load_s": round(load_s, 3), "rows": rows}
+        print(json.dumps(out, indent=2))
         return 0
-    print(f"default law (holonomic + CBF filter), median us per evaluation; numpy from m={auto}")
-    print(f"{'m':>6} {'path':>7} {'scalar us':>10} {'numpy us':>10} {'auto us':>10} {'target':>7}")
+    print("default law (holonomic + CBF filter), median us per evaluation")
+    print(f"kernel load/compile: {load_s:.2f} s; Python reference: numpy from m={auto}")
+    print(
+        f"{'m':>6} {'compiled us':>12} {'target':>7} {'py path':>8} {'py scalar':>10}"
+        f" {'py numpy':>10} {'py auto':>10}"
+    )
     for r in rows:
         target = "" if r["target_us"] is None else f"{r['target_us']:.0f}"
         print(
-            f"{r['m']:>6} {r['path']:>7} {r['scalar_us']:>10.2f} {r['numpy_us']:>10.2f}"
-            f" {r['auto_us']:>10.2f} {target:>7}"
+            f"{r['m']:>6} {r['compiled_us']:>12.2f} {target:>7} {r['python_path']:>8}"
+            f" {r['scalar_us']:>10.2f} {r['numpy_us']:>10.2f} {r['auto_us']:>10.2f}"
         )
     return 0
 

@@ -245,7 +245,7 @@ def blf_field_scalar(
         hmin = margin * (2.0 * r + margin)  # (r + margin)^2 - r^2
         ex_, ey_, ez_ = obst_vel[j], obst_vel[j + 1], obst_vel[j + 2]
         j += 3
-        if hg < hmin:
+        if hg < hmin or hg <= 0.0:  # hg = 0: a zero-radius obstacle at the goal
             if hmin <= 0.0:
                 continue  # zero radius and zero margin at the goal: no barrier is definable
             hg = hmin
@@ -316,7 +316,7 @@ def blf_field_numpy(
     d = g - p
     hg = h + 2.0 * (n @ d) + float(d @ d)
     hmin = margin * (2.0 * r + margin)
-    floor_mask = hg < hmin
+    floor_mask = (hg < hmin) | (hg <= 0.0)  # as the scalar path
     floored = bool(floor_mask.any())
     qe = ne + eta @ d
     usable: npt.NDArray[np.bool_] | None = None
@@ -612,10 +612,10 @@ class HolonomicBLF:
         o = obstacles.pos_ned_m[i].tolist()
         eta = obstacles.vel_ned_m_s[i].tolist()
         d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
-        norm = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+        norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         if norm < 1e-9:
             d = [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
-            norm = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+            norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
             if norm < 1e-9:
                 d, norm = [1.0, 0.0, 0.0], 1.0
         k = self.params.escape_speed_m_s / norm

@@ -33,6 +33,7 @@ from typing import Generic, TypeVar, cast
 
 import numpy as np
 
+from companion.control import kernel
 from companion.control.base import MAX_ABS_INPUT, ControlLaw, VehicleLimits, check_params
 from companion.control.holonomic import (
     _NO_LIMITS,
@@ -59,6 +60,16 @@ from companion.types import (
 
 M = TypeVar("M")
 
+_SHAPE3 = (3,)
+_STATUS_MASK = kernel.CAPTURED_BIT - 1
+_CAPTURED_MEMORY = HolonomicMemory(captured=True)
+_FREE_MEMORY = HolonomicMemory(captured=False)
+#: frozenset of limit names for every bit mask the kernel can return.
+_LIMIT_SETS: tuple[frozenset[str], ...] = tuple(
+    frozenset(name for bit, name in enumerate(kernel.LIMIT_NAMES) if mask >> bit & 1)
+    for mask in range(1 << len(kernel.LIMIT_NAMES))
+)
+
 
 @dataclass(frozen=True, slots=True)
 class SafetyParams:
@@ -74,6 +85,10 @@ class SafetyParams:
             response never demands more than the vehicle's acceleration (off by default: the
             clip fights the correction when the vehicle is already too fast toward a zone).
         numpy_min_obstacles: From this many obstacles on, the half-spaces are built with numpy.
+        compiled: Evaluate the default law (this filter around `HolonomicBLF`) with the
+            compiled kernel of `companion.control.kernel` when numba is importable. False
+            (or numba missing) uses the pure-Python/numpy reference, which gives the same
+            commands to rounding but is 2-5 times slower.
     """
 
     g1_per_s: float = 1.0
@@ -82,6 +97,7 @@ class SafetyParams:
     tau_s: float | None = None
     clip_accel: bool = False
     numpy_min_obstacles: int = 30
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         check_params(self, positive=("g1_per_s", "g2_per_s"))
@@ -288,6 +304,18 @@ class SafetyFilter(Generic[M]):
         tau = self.params.tau_s
         self.tau_s = self.limits.tau_s if tau is None else tau
         self._fused_consts: _FusedConstants = (None, None, *(0.0,) * 8)
+        self._packed_key: tuple[object, ...] = ()
+        self._packed: FloatArray = np.zeros(0)
+        self._kernel = (
+            kernel.load_kernel()
+            if self.params.compiled and isinstance(inner, HolonomicBLF)
+            else None
+        )
+
+    @property
+    def backend(self) -> str:
+        """How the default law is evaluated: ``compiled`` (numba kernel) or ``python``."""
+        return "compiled" if self._kernel is not None and self.params.compiled else "python"
 
     def initial_memory(self, state: VehicleState, goal: Goal) -> M:
         """The inner law's initial memory."""
@@ -345,6 +373,10 @@ class SafetyFilter(Generic[M]):
         goal: Goal,
     ) -> tuple[ControlOutput, HolonomicMemory]:
         m = obstacles.count
+        if self._kernel is not None and self.params.compiled:
+            fast = self._step_kernel(inner, memory, state, obstacles, goal, m=m)
+            if fast is not None:
+                return fast
         if m < inner.params.numpy_min_obstacles and m < self.params.numpy_min_obstacles:
             return self._step_holonomic_scalar(inner, memory, state, obstacles, goal, m=m)
         lists_below = max(inner.params.numpy_min_obstacles, self.params.numpy_min_obstacles)
@@ -378,6 +410,83 @@ class SafetyFilter(Generic[M]):
                     limits_active=limits | added if added else limits,
                 ),
             ),
+            new_memory,
+        )
+
+    def _step_kernel(
+        self,
+        inner: HolonomicBLF,
+        memory: HolonomicMemory,
+        state: VehicleState,
+        obstacles: Obstacles,
+        goal: Goal,
+        *,
+        m: int,
+    ) -> tuple[ControlOutput, HolonomicMemory] | None:
+        """The default law through the compiled kernel; None if the inputs need the reference.
+
+        The kernel reads exactly three components per vector and (m, 3) obstacle rows without
+        bounds checks, so shapes are checked here; arrays it cannot take (not float64) go to
+        the Python reference, which converts them.
+        """
+        fn = self._kernel
+        if fn is None:
+            return None
+        p, vel, g = state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m
+        op, ov, rad = obstacles.pos_ned_m, obstacles.vel_ned_m_s, obstacles.radius_m
+        if not (
+            p.shape == _SHAPE3
+            and vel.shape == _SHAPE3
+            and g.shape == _SHAPE3
+            and op.shape == (m, 3)
+            and ov.shape == (m, 3)
+        ):
+            return None
+        # Identity, not equality: comparing four dataclasses field by field costs ~1 us a tick.
+        key = self._packed_key
+        prm = self._packed
+        if not (
+            key
+            and key[0] is inner.params
+            and key[1] is inner.limits
+            and key[2] is self.params
+            and key[3] is self.limits
+            and key[4] == self.tau_s
+        ):
+            lim, inner_lim = self.limits, inner.limits
+            prm = self._packed = kernel.pack_params(
+                inner.params,
+                law_vmax_m_s=inner_lim.max_speed_m_s,
+                law_rmax_rad_s=inner_lim.max_yaw_rate_rad_s,
+                safety=self.params,
+                tau_s=self.tau_s,
+                vmax_m_s=lim.max_speed_m_s,
+                rmax_rad_s=lim.max_yaw_rate_rad_s,
+                max_accel_m_s2=lim.max_accel_m_s2,
+                max_abs_input=MAX_ABS_INPUT,
+            )
+            self._packed_key = (inner.params, inner.limits, self.params, self.limits, self.tau_s)
+        out = np.empty(kernel.N_OUT)
+        h = np.empty(m)
+        try:
+            code = fn(p, vel, g, state.yaw_rad, goal.yaw_rad, op, ov, rad, prm,
+                      memory.captured, out, h)  # fmt: skip
+        except TypeError:  # e.g. integer arrays: numba takes float64 only
+            return None
+        status = code & _STATUS_MASK
+        if status >= kernel.ST_INVALID:
+            return hover_output(m, kernel.PHASES[status]), memory
+        diag = Diagnostics(
+            float(out[kernel.O_V1]),
+            h,
+            math.nan,
+            math.nan,
+            _LIMIT_SETS[code >> kernel.LIMIT_SHIFT],
+            kernel.PHASES[status],
+        )
+        new_memory = _CAPTURED_MEMORY if code & kernel.CAPTURED_BIT else _FREE_MEMORY
+        return (
+            ControlOutput(VelocityCommand(out[:3], float(out[kernel.O_YAW_RATE])), diag),
             new_memory,
         )
 
@@ -514,7 +623,7 @@ class SafetyFilter(Generic[M]):
             qx, qy, qz = gx0 - ox, gy0 - oy, gz0 - oz
             hg = qx * qx + qy * qy + qz * qz - r2
             hmin = margin * (2.0 * r + margin)  # (r + margin)^2 - r^2
-            if hg < hmin:
+            if hg < hmin or hg <= 0.0:  # hg = 0: a zero-radius obstacle at the goal
                 if hmin <= 0.0:
                     continue  # zero radius and zero margin at the goal: no barrier is definable
                 hg = hmin
@@ -542,7 +651,7 @@ class SafetyFilter(Generic[M]):
         if self.params.clip_accel:
             dmax = lim.max_accel_m_s2 * self.tau_s
             d = [u[0] - vel[0], u[1] - vel[1], u[2] - vel[2]]
-            dn = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+            dn = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
             if dn > dmax:
                 k = dmax / dn
                 u = [vel[0] + k * d[0], vel[1] + k * d[1], vel[2] + k * d[2]]

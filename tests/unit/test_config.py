@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from companion.config.scenario import load_scenario
+from companion.control.base import VehicleLimits
 from companion.errors import ConfigError
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -113,3 +114,19 @@ def test_invalid_yaml_reports_the_line(tmp_path: Path) -> None:
 def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="No such file"):
         load_scenario(tmp_path / "absent.yaml")
+
+
+@pytest.mark.parametrize(("compiled", "backend"), [(True, "compiled"), (False, "python")])
+def test_controller_safety_compiled_selects_the_law_backend(
+    tmp_path: Path, compiled: bool, backend: str
+) -> None:
+    pytest.importorskip("numba")
+    data = {**MINIMAL, "controller": {"safety": {"compiled": compiled}}}
+    scenario = load_scenario(write(tmp_path, data))
+    law = scenario.controller.build(VehicleLimits())
+    assert law.backend == backend  # type: ignore[attr-defined]
+
+
+def test_controller_safety_compiled_must_be_a_bool(tmp_path: Path) -> None:
+    data = {**MINIMAL, "controller": {"safety": {"compiled": "fast"}}}
+    assert "controller.safety.compiled" in problems(tmp_path, data)

@@ -380,3 +380,16 @@ def test_huge_finite_inputs_give_a_hover_not_an_exception(law_name: str, m: int,
     assert out.diagnostics.phase == "invalid_input"
     assert np.all(np.isfinite(out.command.vel_ned_m_s))
     np.testing.assert_array_equal(out.command.vel_ned_m_s, 0.0)
+
+
+@pytest.mark.parametrize("numpy_from", [1, 10**9])
+def test_zero_radius_obstacle_on_the_goal_without_margin_is_finite(numpy_from: int) -> None:
+    # Found by the kernel's hypothesis test: the goal clearance hg is exactly 0 here, and the
+    # law divided by it (ZeroDivisionError) before hg <= 0 took the "no barrier" branch.
+    law = HolonomicBLF(HolonomicParams(goal_margin_m=0.0, numpy_min_obstacles=numpy_from))
+    goal = Goal(vec3(1.0, 0.0, 0.0))
+    state = VehicleState(vec3(0.0, 0.0, 0.0), vec3(0.0, 0.0, 0.0), 0.0)
+    obs = Obstacles(np.array([[1.0, 0.0, 0.0]] * 2), np.zeros((2, 3)), np.zeros(2))
+    out, _ = law.step(law.initial_memory(state, goal), state, obs, goal, 0.02)
+    assert out.diagnostics.phase == "navigate"
+    assert out.command.vel_ned_m_s[0] > 0.1 and np.isfinite(out.command.vel_ned_m_s).all()

@@ -286,8 +286,10 @@ class OpaqueHolonomic:
 
 
 def test_fused_default_path_equals_the_generic_wrapper_path():
+    # The Python reference's fused path (the compiled kernel is checked against it in
+    # test_kernel.py).
     rng = np.random.default_rng(4)
-    fused = SafetyFilter(HolonomicBLF())
+    fused = SafetyFilter(HolonomicBLF(), SafetyParams(compiled=False))
     generic = SafetyFilter(OpaqueHolonomic())
     for m in (0, 1, 3, 8, 30):
         for _ in range(10):
