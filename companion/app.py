@@ -59,11 +59,11 @@ from companion.daemon.vehicle import VehicleLink
 from companion.errors import CompanionError, LinkError
 from companion.estimate import Estimate
 from companion.flightlog import FlightLog, TickRecord
+from companion.geodesy import GeoOrigin, frame_of_autopilot
 from companion.loop import FixedRateLoop, PhaseLock, TickTiming
 from companion.mavlink.vehicle import MavlinkVehicle
 from companion.ratelimit import RateLimitedLogger
 from companion.scenario import ScriptedObstacle
-from companion.tracks.geodesy import GeoOrigin
 from companion.tracks.zenoh_io import TelemetryValue, TrackLayer, open_track_layer
 from companion.types import (
     ControlOutput,
@@ -294,12 +294,14 @@ class Daemon:
             if g.pos_ned_m is not None:
                 goals.append(Goal(vec3(*g.pos_ned_m), yaw))
                 continue
-            if not est.has_origin:
+            if not est.has_origin or self.vehicle.autopilot is None:
                 return None
             assert g.lat_deg is not None and g.lon_deg is not None and g.alt_amsl_m is not None
+            # In the autopilot's own projection: the frame of the LOCAL_POSITION_NED we fly on.
             pos = ned_from_geodetic(
                 Geodetic(g.lat_deg, g.lon_deg, g.alt_amsl_m),
                 Geodetic(est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m),
+                frame_of_autopilot(self.vehicle.autopilot),
             )
             goals.append(Goal(pos, yaw))
         self._goals = goals
@@ -447,6 +449,10 @@ class Daemon:
             if layer.own.telemetry_due(now_s):
                 layer.own.publish_telemetry(now_s, self._telemetry(now_s, goal_distance_m, snap))
             est = self.vehicle.estimate
+            autopilot = self.vehicle.autopilot
+            if autopilot is not None and layer.table.geo_frame == "tangent":
+                # wgs84 tracks in the autopilot's projection, the frame of its local pose.
+                layer.table.geo_frame = frame_of_autopilot(autopilot)
             if not self._geo_origin_set and est.has_origin:
                 self._geo_origin_set = True
                 layer.table.set_geo_origin(
@@ -591,6 +597,8 @@ class Daemon:
                 autopilot is not the expected one.
         """
         self._halt = asyncio.Event()
+        # A law without a compiled kernel (numba missing) is 2-5 times slower: say which runs.
+        logger.info("law %s, backend: %s", self.law.name, getattr(self.law, "backend", "python"))
         if self._wants_tracks:
             self._open_tracks()
         try:

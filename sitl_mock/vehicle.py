@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.geodesy import frame_of_autopilot
 from sitl_mock import streams, wire
 from sitl_mock.config import MockConfig
 from sitl_mock.dynamics import BodyState, step
@@ -98,7 +99,12 @@ class MockVehicle:
             if self.stack.params.set(name, value) is None:
                 raise ValueError(f"unknown {config.autopilot} parameter {name!r}")
         self.stack.prearm_failure = config.prearm_failure
-        self.home = wire.Home(config.home_lat_deg, config.home_lon_deg, config.home_alt_amsl_m)
+        self.home = wire.Home(
+            config.home_lat_deg,
+            config.home_lon_deg,
+            config.home_alt_amsl_m,
+            frame_of_autopilot(config.autopilot),
+        )
         self.scenario_clock = ScenarioClock(
             config.scenario_clock,
             t0_s=config.scenario_t0_s,

@@ -14,12 +14,12 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.geodesy import GeoOrigin, LocalFrame, from_local_ned
 from companion.types import FloatArray
 from sitl_mock.dynamics import BodyState, attitude_from_accel
 from sitl_mock.flightstack import FlightStack, SetpointMsg
 from sitl_mock.params import Param, ParamStore
 
-EARTH_RADIUS_M = 6_378_137.0
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT = {"px4": 12, "ardupilot": 3}
 # A setpoint beyond these is garbage, not a command (protects the physics from absurd input).
@@ -47,19 +47,28 @@ _PREARM_CHECK = 1 << 28
 
 @dataclass(frozen=True, slots=True)
 class Home:
-    """Home position: the origin of the local NED frame."""
+    """Home position: the origin of the local NED frame.
+
+    Attributes:
+        lat_deg: Latitude, degrees.
+        lon_deg: Longitude, degrees.
+        alt_amsl_m: Altitude AMSL, metres.
+        frame: Whose projection maps local NED to latitude/longitude: the personality's own
+            (PX4's azimuthal equidistant sphere or ArduPilot's scaled lat/lon), as the real
+            autopilot's GLOBAL_POSITION_INT and GPS_GLOBAL_ORIGIN agree with its
+            LOCAL_POSITION_NED only through that projection.
+    """
 
     lat_deg: float
     lon_deg: float
     alt_amsl_m: float
+    frame: LocalFrame = "px4"
 
     def to_global(self, pos_ned_m: FloatArray) -> tuple[float, float, float]:
-        """Return (lat deg, lon deg, alt AMSL m) of a local NED point (flat-earth, fine < 10 km)."""
-        lat = self.lat_deg + math.degrees(pos_ned_m[0] / EARTH_RADIUS_M)
-        lon = self.lon_deg + math.degrees(
-            pos_ned_m[1] / (EARTH_RADIUS_M * math.cos(math.radians(self.lat_deg)))
-        )
-        return lat, lon, self.alt_amsl_m - float(pos_ned_m[2])
+        """Return (lat deg, lon deg, alt AMSL m) of a local NED point."""
+        origin = GeoOrigin(self.lat_deg, self.lon_deg, self.alt_amsl_m)
+        north, east, down = (float(v) for v in pos_ned_m)
+        return from_local_ned(north, east, down, origin, self.frame)
 
 
 def _i32(value: float) -> int:

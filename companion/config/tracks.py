@@ -36,7 +36,7 @@ from typing import Annotated, Literal
 from pydantic import Field, FilePath
 
 from companion.config import Strict
-from companion.tracks.geodesy import GeoOrigin
+from companion.geodesy import GeoOrigin
 from companion.tracks.keys import PREFIX_PATTERN, KeySpace
 from companion.tracks.schema import ID_PATTERN, MAX_RADIUS_M
 from companion.tracks.table import TableParams

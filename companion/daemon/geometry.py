@@ -8,9 +8,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from companion.geodesy import GeoOrigin, LocalFrame, to_local_ned
 from companion.types import FloatArray, Obstacles, vec3
-
-EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius
 
 
 class Geodetic(NamedTuple):
@@ -21,20 +20,15 @@ class Geodetic(NamedTuple):
     alt_amsl_m: float
 
 
-def ned_from_geodetic(point: Geodetic, origin: Geodetic) -> FloatArray:
-    """Local NED offset of a geodetic ``point`` from ``origin`` (local tangent plane).
+def ned_from_geodetic(point: Geodetic, origin: Geodetic, frame: LocalFrame) -> FloatArray:
+    """Local NED offset of a geodetic ``point`` from ``origin`` in the autopilot's ``frame``.
 
-    An equirectangular approximation: well under a centimetre of error per 100 m at mission
-    scales (a few hundred metres), which is far below GNSS error.
+    The pose the daemon flies on is the autopilot's LOCAL_POSITION_NED, so a goal must be
+    mapped with that autopilot's own projection (`companion.geodesy`): any other is off by
+    ~0.1 % of the distance from the origin (11 cm at 100 m).
     """
-    lat_deg, lon_deg, alt_amsl_m = point
-    origin_lat_deg, origin_lon_deg, origin_alt_amsl_m = origin
-    lat0 = math.radians(origin_lat_deg)
-    d_lat = math.radians(lat_deg - origin_lat_deg)
-    d_lon = math.radians((lon_deg - origin_lon_deg + 180.0) % 360.0 - 180.0)
-    north = d_lat * EARTH_RADIUS_M
-    east = d_lon * EARTH_RADIUS_M * math.cos(lat0)
-    return vec3(north, east, -(alt_amsl_m - origin_alt_amsl_m))
+    geo_origin = GeoOrigin(origin.lat_deg, origin.lon_deg, origin.alt_amsl_m)
+    return vec3(*to_local_ned(point.lat_deg, point.lon_deg, point.alt_amsl_m, geo_origin, frame))
 
 
 @dataclass(frozen=True, slots=True)

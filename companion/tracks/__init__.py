@@ -2,5 +2,6 @@
 
 Data flow: Zenoh payload -> `codec.decode_track` -> `table.TrackTable` ->
 `companion.types.Obstacles`.
-Only `zenoh_io` imports zenoh; `schema`, `keys`, `geodesy`, `codec` and `table` are pure.
+Only `zenoh_io` imports zenoh; `schema`, `keys`, `codec` and `table` are pure, and so is
+`companion.geodesy`, which converts ``wgs84`` tracks.
 """

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.geodesy import GeoOrigin, LocalFrame, to_local_ned
 from companion.tracks.codec import DecodeError, decode_track
-from companion.tracks.geodesy import GeoOrigin, wgs84_to_ned
 from companion.tracks.keys import KeyKind, KeySpace
 from companion.tracks.schema import MAX_PAYLOAD_BYTES, LocalNed, Reject, Track, Vec3
 from companion.types import FloatArray, Obstacles
@@ -118,11 +118,19 @@ class TrackTable:
         params: Table parameters.
         geo_origin: Geodetic origin of our local NED frame, needed for ``wgs84`` tracks; may be
             set later with `set_geo_origin` (until then such tracks are ``no_geo_origin``).
+        geo_frame: Whose projection converts ``wgs84`` tracks (`companion.geodesy`): the
+            connected autopilot's, so that tracks sit in the frame of its LOCAL_POSITION_NED.
     """
 
-    def __init__(self, params: TableParams | None = None, geo_origin: GeoOrigin | None = None):
+    def __init__(
+        self,
+        params: TableParams | None = None,
+        geo_origin: GeoOrigin | None = None,
+        geo_frame: LocalFrame = "tangent",
+    ):
         self.params = params or TableParams()
         self._geo_origin = geo_origin
+        self.geo_frame: LocalFrame = geo_frame
         self._entries: dict[tuple[str, str], _Entry] = {}
         self._source_recv_mono_s: dict[str, float] = {}
         self._counters: Counter[str] = Counter()
@@ -130,9 +138,11 @@ class TrackTable:
 
     # ----------------------------------------------------------------- inputs
 
-    def set_geo_origin(self, origin: GeoOrigin | None) -> None:
-        """Set (or clear) the geodetic origin used to convert ``wgs84`` tracks."""
+    def set_geo_origin(self, origin: GeoOrigin | None, frame: LocalFrame | None = None) -> None:
+        """Set (or clear) the geodetic origin, and optionally the frame, of ``wgs84`` tracks."""
         self._geo_origin = origin
+        if frame is not None:
+            self.geo_frame = frame
 
     def set_vehicle_position(self, pos_ned_m: Iterable[float]) -> None:
         """Tell the table where the vehicle is (used to keep the nearest tracks when full)."""
@@ -373,7 +383,9 @@ class TrackTable:
             return position.pos_ned_m
         if self._geo_origin is None:
             return Reject.NO_GEO_ORIGIN
-        return wgs84_to_ned(position.lat_deg, position.lon_deg, position.alt_m, self._geo_origin)
+        return to_local_ned(
+            position.lat_deg, position.lon_deg, position.alt_m, self._geo_origin, self.geo_frame
+        )
 
     def _distance_m(self, pos: Vec3, radius_m: float) -> float:
         ref = self._vehicle_pos_ned_m or _ZERO3

@@ -19,6 +19,7 @@ from companion.daemon.geometry import (
 )
 from companion.daemon.obstacles import ScriptedSource
 from companion.errors import ConfigError
+from companion.geodesy import LocalFrame
 from companion.scenario import Linear, ScriptedObstacle, Static
 from companion.types import Obstacles, vec3
 
@@ -78,13 +79,17 @@ def test_a_mission_needs_goals_or_a_scenario() -> None:
     assert "no such file" in problems({"scenario": "missing.yaml"})["scenario"]
 
 
-def test_geodetic_goal_converts_with_the_origin() -> None:
+@pytest.mark.parametrize(("frame", "m_per_deg"), [("ardupilot", 111_318.8), ("px4", 111_194.9)])
+def test_geodetic_goal_converts_with_the_origin_in_the_autopilots_frame(
+    frame: LocalFrame, m_per_deg: float
+) -> None:
     origin = Geodetic(47.397742, 8.545594, 488.0)
-    np.testing.assert_allclose(ned_from_geodetic(origin, origin), [0, 0, 0], atol=1e-9)
-    north = ned_from_geodetic(Geodetic(47.397742 + 1e-4, 8.545594, 490.0), origin)
-    np.testing.assert_allclose(north, [11.132, 0.0, -2.0], atol=0.01)
-    east = ned_from_geodetic(Geodetic(47.397742, 8.545594 + 1e-4, 488.0), origin)
-    assert east[1] == pytest.approx(11.132 * math.cos(math.radians(47.397742)), abs=0.01)
+    np.testing.assert_allclose(ned_from_geodetic(origin, origin, frame), [0, 0, 0], atol=1e-9)
+    north = ned_from_geodetic(Geodetic(47.397742 + 1e-4, 8.545594, 490.0), origin, frame)
+    np.testing.assert_allclose(north, [m_per_deg * 1e-4, 0.0, -2.0], atol=1e-3)
+    east = ned_from_geodetic(Geodetic(47.397742, 8.545594 + 1e-4, 488.0), origin, frame)
+    expected = m_per_deg * 1e-4 * math.cos(math.radians(47.397742))
+    assert east[1] == pytest.approx(expected, abs=1e-3)
 
 
 def test_fences_contain_their_inside_only() -> None:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.geodesy import GeoOrigin, frame_of_autopilot, to_local_ned
 from companion.types import vec3
 from sitl_mock import streams, wire
 from sitl_mock.flightstack import ArduCopterStack, Px4Stack
@@ -40,13 +41,14 @@ def test_ardupilot_heartbeat_carries_guided_number() -> None:
 
 
 def test_global_position_converts_to_wire_units() -> None:
-    home = wire.Home(47.0, 8.0, 500.0)
+    home = wire.Home(47.0, 8.0, 500.0, "ardupilot")
     msg = roundtrip(
         wire.global_position_int(
             1234, home, vec3(111.32, 0.0, -10.0), vec3(1.5, -2.0, 0.5), -math.pi / 2
         )
     )
-    assert msg.lat == pytest.approx(47.001e7, abs=2)  # type: ignore[attr-defined]  # ~111 m per mdeg
+    # ArduPilot's scaling: 111.3188 m per millidegree of latitude.
+    assert msg.lat == pytest.approx(47.001e7, abs=2)  # type: ignore[attr-defined]
     assert msg.lon == 80_000_000  # type: ignore[attr-defined]
     assert msg.alt == 510_000 and msg.relative_alt == 10_000  # type: ignore[attr-defined]
     assert (msg.vx, msg.vy, msg.vz) == (150, -200, 50)  # type: ignore[attr-defined]
@@ -114,3 +116,20 @@ def test_attitude_quaternion_is_unit_and_matches_yaw() -> None:
     q = np.array([msg.q1, msg.q2, msg.q3, msg.q4])  # type: ignore[attr-defined]
     assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-6)
     assert 2 * math.atan2(q[3], q[0]) == pytest.approx(1.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_global_position_is_in_the_personalitys_own_projection(autopilot: str) -> None:
+    # The daemon converts geodetic goals with the connected autopilot's projection, so the
+    # mock's GLOBAL_POSITION_INT must use that personality's, as the real autopilot does.
+    home = wire.Home(47.397742, 8.545594, 488.0, frame_of_autopilot(autopilot))
+    pos = vec3(812.0, -640.0, -30.0)
+    msg = roundtrip(wire.global_position_int(0, home, pos, vec3(0, 0, 0), 0.0))
+    ned = to_local_ned(
+        msg.lat / 1e7,  # type: ignore[attr-defined]
+        msg.lon / 1e7,  # type: ignore[attr-defined]
+        msg.alt / 1e3,  # type: ignore[attr-defined]
+        GeoOrigin(47.397742, 8.545594, 488.0),
+        frame_of_autopilot(autopilot),
+    )
+    np.testing.assert_allclose(ned, pos, atol=0.02)  # degE7 quantisation: 1.1 cm

@@ -9,7 +9,7 @@ import pytest
 from companion.config import validate
 from companion.config.tracks import TracksConfig, ZenohConfig
 from companion.errors import ConfigError
-from companion.tracks.geodesy import GeoOrigin
+from companion.geodesy import GeoOrigin
 from companion.tracks.table import TableParams
 
 

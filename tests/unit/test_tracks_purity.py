@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 TRACKS = Path(__file__).resolve().parents[2] / "companion" / "tracks"
-PURE = ["schema.py", "keys.py", "geodesy.py", "codec.py", "table.py", "source.py"]
+PURE = ["schema.py", "keys.py", "codec.py", "table.py", "source.py"]
 FORBIDDEN = {"zenoh", "asyncio", "socket", "selectors", "threading", "time", "logging", "datetime"}
 
 
@@ -27,6 +27,10 @@ def imported_roots(path: Path) -> set[str]:
 @pytest.mark.parametrize("name", PURE)
 def test_a_pure_module_imports_no_io_clock_or_logging(name: str) -> None:
     assert not imported_roots(TRACKS / name) & FORBIDDEN
+
+
+def test_geodesy_imports_no_io_clock_or_logging() -> None:
+    assert not imported_roots(TRACKS.parent / "geodesy.py") & FORBIDDEN
 
 
 def test_importing_the_pure_modules_loads_no_zenoh_asyncio_socket_or_logging() -> None:

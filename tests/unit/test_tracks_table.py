@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from companion.geodesy import GeoOrigin, LocalFrame, to_local_ned, wgs84_to_ned
 from companion.tracks.codec import encode_track
-from companion.tracks.geodesy import GeoOrigin, wgs84_to_ned
 from companion.tracks.keys import KeySpace
 from companion.tracks.schema import LocalNed, Reject, Track, Wgs84
 from companion.tracks.table import TableParams, TrackTable, covariance_sigma_max_m
@@ -246,6 +246,19 @@ def test_geodetic_tracks_wait_for_an_origin_then_convert_to_local_ned() -> None:
     np.testing.assert_allclose(
         table.obstacles(T0_S).pos_ned_m, [wgs84_to_ned(44.544, -72.814, 1340.0, origin)]
     )
+
+
+@pytest.mark.parametrize("frame", ["px4", "ardupilot"])
+def test_geodetic_tracks_use_the_autopilots_frame_once_set(frame: LocalFrame) -> None:
+    table = TrackTable()
+    origin = GeoOrigin(47.397742, 8.545594, 488.0)
+    table.set_geo_origin(origin, frame)
+    geo = Track("ac1", "adsb", UTC0_NS, Wgs84(47.4, 8.55, 520.0), 30.0, (0.0, 0.0, 0.0))
+    assert table.ingest(geo, T0_S, UTC0_NS) is None
+    got = table.obstacles(T0_S).pos_ned_m[0]
+    np.testing.assert_allclose(got, to_local_ned(47.4, 8.55, 520.0, origin, frame))
+    # ~400 m from the origin the frames differ by decimetres: the choice is not cosmetic.
+    assert float(np.linalg.norm(got - np.array(wgs84_to_ned(47.4, 8.55, 520.0, origin)))) > 0.1
 
 
 def test_raw_payloads_are_decoded_checked_against_their_key_and_counted() -> None:
