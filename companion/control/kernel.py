@@ -332,6 +332,20 @@ _SIGNATURE = (
 )
 
 KernelFn = Callable[..., int]
+
+
+def _jit(numba: Any, *, cache: bool) -> KernelFn:
+    """Compile `default_law`.
+
+    error_model="numpy": a division by zero gives inf/nan, which the finite checks turn into a
+    hover, instead of raising in the middle of a tick.
+    """
+    jitted: KernelFn = numba.njit(_SIGNATURE, cache=cache, nogil=True, error_model="numpy")(
+        default_law
+    )
+    return jitted
+
+
 _compiled: list[KernelFn | None] = []
 
 
@@ -351,15 +365,12 @@ def load_kernel() -> KernelFn | None:
         except ImportError:
             _compiled.append(None)
         else:
-            # error_model="numpy": a division by zero gives inf/nan (then the finite checks
-            # hover) instead of raising from the middle of a tick.
-            options = {"nogil": True, "error_model": "numpy"}
             try:
-                fn: KernelFn = numba.njit(_SIGNATURE, cache=True, **options)(default_law)
+                fn: KernelFn = _jit(numba, cache=True)
             except RuntimeError:
                 # No writable cache location (a read-only install without NUMBA_CACHE_DIR):
                 # compile in memory, once per process.
-                fn = numba.njit(_SIGNATURE, cache=False, **options)(default_law)
+                fn = _jit(numba, cache=False)
             _compiled.append(fn)
     return _compiled[0]
 
