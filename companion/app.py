@@ -60,7 +60,14 @@ from companion.errors import CompanionError, LinkError
 from companion.estimate import Estimate
 from companion.flightlog import FlightLog, TickRecord
 from companion.geodesy import GeoOrigin, frame_of_autopilot
-from companion.loop import FixedRateLoop, PhaseLock, TickTiming
+from companion.loop import (
+    LATE_POSE_WAIT_FRACTION,
+    EarlyWake,
+    FixedRateLoop,
+    PhaseLock,
+    PhaseLockParams,
+    TickTiming,
+)
 from companion.mavlink.vehicle import MavlinkVehicle
 from companion.ratelimit import RateLimitedLogger
 from companion.scenario import ScriptedObstacle
@@ -179,6 +186,24 @@ def mavlink_vehicle(
     )
 
 
+def _control_loop(mission: Mission, clock: Callable[[], float]) -> FixedRateLoop:
+    """The fixed-rate loop of ``control:`` (phase lock and early wake as configured)."""
+    c = mission.config.control
+    period_s = 1.0 / c.rate_hz
+    early = EarlyWake(period_s, c.early_wake_window) if c.early_wake else None
+    lock = None
+    if c.phase_lock:
+        # With early wake the on-time pose starts the tick at once, so the deadline can sit
+        # further after the usual arrival: the offset is how long a tick waits for a late pose.
+        params = (
+            PhaseLockParams(offset_s=LATE_POSE_WAIT_FRACTION * early.window_s)
+            if early is not None
+            else PhaseLockParams()
+        )
+        lock = PhaseLock(period_s, params)
+    return FixedRateLoop(c.rate_hz, clock, phase_lock=lock, early_wake=early)
+
+
 class Daemon:
     """The companion daemon for one mission.
 
@@ -223,11 +248,14 @@ class Daemon:
         self._geo_origin_set = cfg.tracks.geo_origin is not None
         self.vehicle: VehicleLink = vehicle or mavlink_vehicle(mission, clock)
         self._on_status = on_status
-        self.loop = FixedRateLoop(
-            cfg.control.rate_hz,
-            clock,
-            phase_lock=PhaseLock(1.0 / cfg.control.rate_hz) if cfg.control.phase_lock else None,
-        )
+        self.loop = _control_loop(mission, clock)
+        # What the last tick used: a pose is fresh for the next one once both parts are newer
+        # and from one sample (stamps within half a pose period, at least their 1 ms grain).
+        self._used_pose_rx_s = -math.inf
+        self._used_attitude_rx_s = -math.inf
+        self._pose_skew_s = max(0.001, 0.5 / cfg.control.pose_rate_hz)
+        if self.loop.early_wake is not None:
+            self.vehicle.set_pose_listener(self._on_pose)
         self.fence = _fence(mission)
         fs = cfg.failsafe
         self._params = MachineParams(
@@ -269,6 +297,13 @@ class Daemon:
             return None
         # The vehicle's clock, extrapolated from the last pose to this instant.
         return est.pose_time_boot_s + (now_s - est.pose_rx_s) - t0
+
+    def _on_pose(self) -> None:
+        """The vehicle received a position or attitude: wake the tick early if a pose is new."""
+        if self.vehicle.estimate.pose_complete_since(
+            self._used_pose_rx_s, self._used_attitude_rx_s, self._pose_skew_s
+        ):
+            self.loop.input_ready()
 
     def request_reengage(self) -> None:
         """Ask the state machine to leave failsafe / yielded at the next tick (operator)."""
@@ -344,6 +379,7 @@ class Daemon:
         # The pose is complete when the later of position and attitude is in; the phase lock
         # aims the next deadlines just after that (it ignores a stamp it has already seen).
         self.loop.observe_pose(max(est.pose_rx_s, est.attitude_rx_s))
+        self._used_pose_rx_s, self._used_attitude_rx_s = est.pose_rx_s, est.attitude_rx_s
         goals = self._resolve_goals()
         goal = goals[min(self.memory.goal_index, len(goals) - 1)] if goals else None
         snap = self.obstacles.snapshot(now)
@@ -584,6 +620,7 @@ class Daemon:
                 late_s=timing.late_s,
                 compute_s=sent_s - timing.wake_s,
                 overruns=self.loop.stats.overruns,
+                early_s=timing.early_s,
             )
         )
 

@@ -55,6 +55,7 @@ class Estimate(NamedTuple):
         last_ack: Last COMMAND_ACK (command, result) from the vehicle.
         last_text: Last STATUSTEXT from the vehicle.
         mode_changes: Number of heartbeats whose custom_mode differed from the previous one.
+        attitude_time_boot_s: Vehicle boot time stamp of the last ATTITUDE.
     """
 
     system_id: int = 0
@@ -77,6 +78,7 @@ class Estimate(NamedTuple):
     last_ack: tuple[int, int] | None = None
     last_text: str = ""
     mode_changes: int = 0
+    attitude_time_boot_s: float = math.nan
 
     @property
     def detected(self) -> bool:
@@ -96,6 +98,22 @@ class Estimate(NamedTuple):
     def pose_age_s(self, now_s: float) -> float:
         """Age of the older of position and attitude at ``now_s`` (inf if either is missing)."""
         return now_s - min(self.pose_rx_s, self.attitude_rx_s)
+
+    def pose_complete_since(
+        self, pose_rx_s: float, attitude_rx_s: float, max_skew_s: float
+    ) -> bool:
+        """True if a complete pose came in since a tick used parts received at those times.
+
+        Complete: position and attitude both received after those times, and from one sample
+        (vehicle time stamps at most ``max_skew_s`` apart). Newer parts alone are not enough:
+        after a tick that ran between the two halves of a sample, the next attitude and the
+        previous position are both "newer" but one period apart.
+        """
+        return (
+            self.pose_rx_s > pose_rx_s
+            and self.attitude_rx_s > attitude_rx_s
+            and abs(self.pose_time_boot_s - self.attitude_time_boot_s) <= max_skew_s
+        )
 
     def heartbeat_age_s(self, now_s: float) -> float:
         """Age of the last autopilot heartbeat at ``now_s`` (inf before the first)."""
@@ -158,7 +176,9 @@ def fold(est: Estimate, event: Event, rx_s: float) -> Estimate:
     if isinstance(event, Attitude):
         if not math.isfinite(event.yaw_rad):
             return est
-        return est._replace(yaw_rad=event.yaw_rad, attitude_rx_s=rx_s)
+        return est._replace(
+            yaw_rad=event.yaw_rad, attitude_rx_s=rx_s, attitude_time_boot_s=event.time_boot_s
+        )
     if isinstance(event, ExtendedSysState):
         return est._replace(landed_state=event.landed_state)
     if isinstance(event, GlobalOrigin):

@@ -8,7 +8,9 @@ mode name; ``armed``; ``pos_{n,e,d}_m``, ``vel_{n,e,d}_m_s``, ``yaw_rad`` the es
 what the tick sent (none / neutral / control / climb); ``cmd_v{n,e,d}_m_s`` and
 ``cmd_yaw_rate_rad_s`` the command sent (empty if none); ``v1``, ``h_min_m2``, ``phase`` and
 ``limits_active`` (``|``-separated) from the control law; ``clearance_min_m``; ``late_s`` wake-up
-lateness, ``compute_s`` wake to setpoint handed to the socket (empty if none), ``overruns``;
+lateness after the deadline, ``early_s`` how long before its deadline the tick started (early
+wake on a fresh pose), ``compute_s`` wake to setpoint handed to the socket (empty if none),
+``overruns``;
 then per obstacle ``obs_<id>_{n,e,d}_m``, ``obs_<id>_r_m`` and ``obs_<id>_h_m2``.
 
 Obstacles not known when the log opens (live Zenoh tracks come and go by id) cannot have fixed
@@ -42,7 +44,7 @@ _BASE = (
     "pose_age_s", "goal_n_m", "goal_e_m", "goal_d_m", "goal_dist_m", "setpoint",
     "cmd_vn_m_s", "cmd_ve_m_s", "cmd_vd_m_s", "cmd_yaw_rate_rad_s",
     "v1", "h_min_m2", "phase", "limits_active", "clearance_min_m",
-    "late_s", "compute_s", "overruns",
+    "late_s", "early_s", "compute_s", "overruns",
 )  # fmt: skip
 
 
@@ -70,6 +72,7 @@ class TickRecord:
     late_s: float
     compute_s: float
     overruns: int
+    early_s: float = 0.0
 
 
 _FMT: dict[int, str] = {}
@@ -150,7 +153,7 @@ class FlightLog:
         # a row has ~80 cells at 50-200 Hz, and a call per cell showed up in the profile.
         seg1 = (*p, *v, rec.yaw_rad, rec.pose_age_s, *g, dist)
         seg2 = (*c, cmd.yaw_rate_rad_s if cmd is not None else math.nan, rec.v1, rec.h_min_m2)
-        seg3 = (clearance, rec.late_s, rec.compute_s)
+        seg3 = (clearance, rec.late_s, rec.early_s, rec.compute_s)
         index = self._index if o.ids == self.obstacle_ids else {k: i for i, k in enumerate(o.ids)}
         seg4: list[float] = []
         for oid in self.obstacle_ids:

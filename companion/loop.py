@@ -11,6 +11,16 @@ an integer multiple of it and is steady, proposes a small bounded shift of the n
 towards "pose arrival + a small offset". The loop stays a fixed-rate loop on absolute deadlines:
 the whole grid moves by at most a few percent of a period per tick, the tick never waits for a
 pose, and without (steady) poses the grid is left alone.
+
+Early wake: a tick that waits for its timer after the pose is in adds that wait (and the
+timer's wake-up jitter, up to 1 ms with asyncio's epoll) to the pose-to-setpoint latency. The
+pure `EarlyWake` lets the tick due at deadline ``D`` start as soon as fresh input is complete
+(`FixedRateLoop.input_ready`), but never before ``D - window`` (a bounded fraction of the
+period), never sooner than ``period - window`` after the previous tick started, and never
+after ``D``: each deadline still gets exactly one tick, the grid stays absolute, and without
+input the loop ticks on its deadlines as before. With phase lock the deadline sits
+``offset_s`` after the usual pose arrival, so the offset becomes how long a tick waits for a
+late pose; the on-time pose starts the tick at once.
 """
 
 from __future__ import annotations
@@ -41,8 +51,13 @@ class TickTiming:
 
     @property
     def late_s(self) -> float:
-        """Wake-up lateness (jitter), seconds, >= 0 in practice."""
-        return self.wake_s - self.deadline_s
+        """Wake-up lateness (jitter) after the deadline, seconds (0.0 for an early tick)."""
+        return max(0.0, self.wake_s - self.deadline_s)
+
+    @property
+    def early_s(self) -> float:
+        """How long before its deadline the tick started (early wake), seconds, else 0.0."""
+        return max(0.0, self.deadline_s - self.wake_s)
 
 
 @dataclass(slots=True)
@@ -56,7 +71,10 @@ class LoopStats:
         max_overrun_streak: Longest streak seen.
         skipped: Deadlines skipped because a tick overran them.
         late_max_s: Largest wake-up lateness.
-        late_sum_s: Sum of wake-up lateness (mean = late_sum_s / ticks).
+        late_sum_s: Sum of wake-up lateness (mean = late_sum_s / ticks; early ticks add 0).
+        early: Ticks that started before their deadline (early wake).
+        early_max_s: Largest lead of an early tick over its deadline.
+        early_sum_s: Sum of those leads (mean = early_sum_s / early).
         slews: Deadline shifts applied (phase lock).
         slew_sum_s: Sum of the applied shifts, seconds (signed: > 0 moved the grid later).
     """
@@ -68,6 +86,9 @@ class LoopStats:
     skipped: int = 0
     late_max_s: float = 0.0
     late_sum_s: float = 0.0
+    early: int = 0
+    early_max_s: float = 0.0
+    early_sum_s: float = 0.0
     slews: int = 0
     slew_sum_s: float = 0.0
 
@@ -120,10 +141,17 @@ class DeadlineSchedule:
     def begin(self, wake_s: float) -> TickTiming:
         """Record that the tick due now woke at ``wake_s``; return its timing."""
         timing = TickTiming(self.index, self.next_deadline_s, wake_s)
-        late = max(0.0, timing.late_s)
-        self.stats.ticks += 1
-        self.stats.late_sum_s += late
-        self.stats.late_max_s = max(self.stats.late_max_s, late)
+        stats = self.stats
+        stats.ticks += 1
+        late = timing.late_s
+        if late > 0.0:
+            stats.late_sum_s += late
+            stats.late_max_s = max(stats.late_max_s, late)
+        elif wake_s < timing.deadline_s:
+            early = timing.deadline_s - wake_s
+            stats.early += 1
+            stats.early_sum_s += early
+            stats.early_max_s = max(stats.early_max_s, early)
         return timing
 
     def end(self, end_s: float) -> None:
@@ -292,14 +320,106 @@ class PhaseLock:
         return step
 
 
+MAX_EARLY_FRACTION = 0.2
+"""Hard bound of the early-wake window, as a fraction of the period."""
+
+LATE_POSE_WAIT_FRACTION = 0.8
+"""With early wake and phase lock: the lock's offset as a fraction of the early window.
+
+The deadline then sits this far after the usual (median) pose arrival: a pose up to that late
+still makes its tick, and one arriving up to the rest of the window early (plus
+`EarlyWake.lead_s`) starts it at once or at the window's opening. A late pose costs a period
+(the tick uses the previous one), an early one only its earliness, hence the lean to the late
+side. Measured on the bench (bench/bench_latency.py): 0.6 left 2-3 % of the 200 Hz ticks on a
+pose one period old (the mock's poses arrive spread over about 1.5 ms), 0.8 under 0.6 %.
+"""
+
+
+class EarlyWake:
+    """Pure rule for when a tick may start before its deadline because fresh input is in.
+
+    The tick due at ``deadline_s`` may start early only inside its window, which opens at
+    ``max(deadline_s - window_s, previous start + period_s - window_s)``: if fresh input
+    becomes complete (`input_ready`) inside the window, the tick starts then; if it became
+    complete at most ``lead_s`` before the window opened, the tick starts at the opening;
+    otherwise it starts at its deadline. So a tick never starts more than ``window_s`` before
+    its deadline, never later than its deadline, never sooner than ``period_s - window_s``
+    after the previous tick started, and (since `started` closes the window until the next
+    deadline's) never twice per deadline, however many inputs arrive. Input completed earlier
+    than ``lead_s`` before the opening does not count: it came soon after the previous tick
+    (a late pose, or the off-grid half of a stream at twice the rate), and starting on it would
+    run the tick on a pose most of a period old just before the on-time one arrives. Without
+    input, every start is the deadline.
+
+    Args:
+        period_s: Tick period.
+        fraction: Window as a fraction of the period, in (0, `MAX_EARLY_FRACTION`].
+        lead_fraction: ``lead_s`` as a fraction of the window, in [0, 1].
+    """
+
+    def __init__(
+        self, period_s: float, fraction: float = MAX_EARLY_FRACTION, lead_fraction: float = 0.5
+    ) -> None:
+        if not (period_s > 0.0 and math.isfinite(period_s)):
+            raise ValueError("period_s must be a positive finite number")
+        if not 0.0 < fraction <= MAX_EARLY_FRACTION:
+            raise ValueError(f"fraction must be in (0, {MAX_EARLY_FRACTION}]")
+        if not 0.0 <= lead_fraction <= 1.0:
+            raise ValueError("lead_fraction must be in [0, 1]")
+        self.period_s = period_s
+        self.window_s = fraction * period_s
+        self.lead_s = lead_fraction * self.window_s
+        self._last_start_s = -math.inf
+        self._ready_s: float | None = None
+
+    @property
+    def ready_s(self) -> float | None:
+        """When fresh input for the next tick was last complete, or None (not since a tick)."""
+        return self._ready_s
+
+    def input_ready(self, now_s: float) -> None:
+        """Fresh input for the next tick is complete at ``now_s`` (times going back ignored)."""
+        if math.isfinite(now_s) and (self._ready_s is None or now_s > self._ready_s):
+            self._ready_s = now_s
+
+    def opens_s(self, deadline_s: float) -> float:
+        """The earliest start of the tick due at ``deadline_s``."""
+        return max(deadline_s - self.window_s, self._last_start_s + self.period_s - self.window_s)
+
+    def start_s(self, deadline_s: float) -> float:
+        """When the tick due at ``deadline_s`` should start, given the input so far."""
+        ready = self._ready_s
+        opens = self.opens_s(deadline_s)
+        if ready is None or ready < opens - self.lead_s:
+            return deadline_s
+        return min(deadline_s, max(ready, opens))
+
+    def started(self, wake_s: float) -> None:
+        """A tick started at ``wake_s``: it consumes the input; the next needs fresh input."""
+        self._last_start_s = wake_s
+        self._ready_s = None
+
+    def reset(self) -> None:
+        """Forget the previous start and any pending input (the loop restarts)."""
+        self._last_start_s = -math.inf
+        self._ready_s = None
+
+
+def _wake(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
 class FixedRateLoop:
     """Calls ``tick(timing)`` at ``rate_hz`` on absolute deadlines until ``stop`` is set.
 
     Args:
         rate_hz: Tick rate.
-        clock: Monotonic clock.
+        clock: Monotonic clock (the same clock as the event loop's, in rate).
         phase_lock: If given, after every tick the next deadline is shifted by its
             `PhaseLock.correction` (feed it with `observe_pose`).
+        early_wake: If given, a tick may start before its deadline once `input_ready` is
+            called, within the `EarlyWake` window.
     """
 
     def __init__(
@@ -307,6 +427,7 @@ class FixedRateLoop:
         rate_hz: float,
         clock: Callable[[], float] = time.monotonic,
         phase_lock: PhaseLock | None = None,
+        early_wake: EarlyWake | None = None,
     ) -> None:
         if not (rate_hz > 0.0 and math.isfinite(rate_hz)):
             raise ValueError("rate_hz must be a positive finite number")
@@ -314,30 +435,87 @@ class FixedRateLoop:
         self._clock = clock
         self.schedule = DeadlineSchedule(self.period_s, clock())
         self.phase_lock = phase_lock
+        if early_wake is not None and not math.isclose(early_wake.period_s, self.period_s):
+            raise ValueError("early_wake's period must be the loop's")
+        self.early_wake = early_wake
+        self._waiter: asyncio.Future[None] | None = None
+        self._timer: asyncio.TimerHandle | None = None
 
     def observe_pose(self, rx_s: float) -> None:
         """Tell the phase lock (if any) that a pose was received at ``rx_s``."""
         if self.phase_lock is not None:
             self.phase_lock.observe(rx_s)
 
+    def input_ready(self) -> None:
+        """Fresh input for the next tick is complete (call it from a receive callback).
+
+        With early wake this may move the waiting tick's start to now, or to its window's
+        opening if that is at most `EarlyWake.lead_s` away: the tick runs from the loop's task,
+        never from this call. Without early wake it does nothing.
+        """
+        early = self.early_wake
+        if early is None:
+            return
+        now = self._clock()
+        early.input_ready(now)
+        fut = self._waiter
+        if fut is None or fut.done():
+            return  # a tick is running or about to: the input is for the next one
+        deadline = self.schedule.next_deadline_s
+        start = early.start_s(deadline)
+        if start >= deadline:
+            return  # too early to count: the deadline timer stays
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        if start <= now:
+            fut.set_result(None)  # the window is open: the waiting tick starts now
+        else:
+            self._timer = asyncio.get_running_loop().call_later(start - now, _wake, fut)
+
     @property
     def stats(self) -> LoopStats:
         """Counters so far."""
         return self.schedule.stats
 
+    async def _sleep(self, delay_s: float) -> None:
+        """Wait ``delay_s``, or less if `input_ready` moves the start (the early wake)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        self._waiter = fut
+        self._timer = loop.call_later(delay_s, _wake, fut)
+        try:
+            await fut
+        finally:
+            self._waiter = None
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+
     async def run(self, tick: Callable[[TickTiming], None], stop: asyncio.Event) -> None:
         """Run until ``stop`` is set (checked before every tick); ``tick`` must not block."""
         sched = self.schedule
+        early = self.early_wake
         sched.start_s = self._clock()
         sched.shift_s = 0.0
         sched.index = 0
+        if early is not None:
+            early.reset()
         while not stop.is_set():
-            delay = sched.next_deadline_s - self._clock()
+            deadline = sched.next_deadline_s
+            start = early.start_s(deadline) if early is not None else deadline
+            delay = start - self._clock()
             if delay > 0.0:
-                await asyncio.sleep(delay)
+                if early is None:
+                    await asyncio.sleep(delay)
+                else:
+                    await self._sleep(delay)
                 if stop.is_set():
                     break
-            timing = sched.begin(self._clock())
+            wake_s = self._clock()
+            if early is not None:
+                early.started(wake_s)
+            timing = sched.begin(wake_s)
             tick(timing)
             end_s = self._clock()
             sched.end(end_s)

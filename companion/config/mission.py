@@ -24,6 +24,7 @@ from companion.config.scenario import LimitsConfig, ObstacleConfig, ScenarioConf
 from companion.config.tracks import TracksConfig, ZenohConfig
 from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
+from companion.loop import MAX_EARLY_FRACTION
 from companion.mavlink.url import LinkUrl, parse_url
 
 SafeAction = Literal["hold", "land", "rtl"]
@@ -71,6 +72,22 @@ class ControlConfig(Strict):
             "after a pose arrives, when the pose rate is the loop rate or a whole multiple of "
             "it and steady; the loop stays fixed-rate and never waits for a pose"
         ),
+    )
+    early_wake: bool = Field(
+        default=True,
+        description=(
+            "start a tick as soon as a fresh pose (position and attitude both newer than the "
+            "last tick's) is in, if its deadline is at most early_wake_window of a period "
+            "away; never twice per deadline, never later than the deadline, never sooner than "
+            "(1 - early_wake_window) of a period after the previous tick; without poses the "
+            "loop ticks on its deadlines"
+        ),
+    )
+    early_wake_window: float = Field(
+        default=0.2,
+        gt=0.0,
+        le=MAX_EARLY_FRACTION,
+        description="how early a tick may start, as a fraction of the period",
     )
 
 

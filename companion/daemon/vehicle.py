@@ -9,6 +9,7 @@ MAVSDK's own 20 Hz re-send of the last setpoint, see MAVLINK.md).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol
 
 from companion.daemon.machine import Action, SafeAction, State
@@ -51,6 +52,14 @@ class VehicleLink(Protocol):
 
     async def open(self) -> None:
         """Open the transport (raises `companion.errors.LinkError`)."""
+        ...
+
+    def set_pose_listener(self, listener: Callable[[], None] | None) -> None:
+        """Call ``listener()`` on the event loop after each received position or attitude.
+
+        The listener only looks at `estimate` and wakes the loop (early wake); it must not
+        block and must never send anything.
+        """
         ...
 
     def close(self) -> None:

@@ -87,6 +87,7 @@ class MavlinkVehicle:
         self._last_stream_request_s = -math.inf
         self._update = asyncio.Event()
         self._mode_accepted = False
+        self._pose_listener: Callable[[], None] | None = None
 
     # -- VehicleLink properties ----------------------------------------------------------------
 
@@ -135,12 +136,20 @@ class MavlinkVehicle:
         """See `VehicleLink.close`."""
         self.link.close()
 
+    def set_pose_listener(self, listener: Callable[[], None] | None) -> None:
+        """See `VehicleLink.set_pose_listener`."""
+        self._pose_listener = listener
+
     def _on_events(self, events: list[ev.Event], rx_s: float) -> None:
         est = self._estimate
+        pose_in = False
         for e in events:
             est = fold(est, e, rx_s)
             if isinstance(e, ev.LocalPosition) and est.pose_rx_s == rx_s:
                 self._pose_count += 1
+                pose_in = True
+            elif isinstance(e, ev.Attitude) and est.attitude_rx_s == rx_s:
+                pose_in = True
             elif isinstance(e, ev.Heartbeat) and est.heartbeat_rx_s == rx_s:
                 self._update.set()
             elif (
@@ -154,6 +163,8 @@ class MavlinkVehicle:
             elif isinstance(e, ev.StatusText) and e.system_id == est.system_id:
                 logger.info("vehicle says: %s", e.text)
         self._estimate = est
+        if pose_in and self._pose_listener is not None:
+            self._pose_listener()
 
     # -- housekeeping --------------------------------------------------------------------------
 
@@ -256,12 +267,19 @@ class MavlinkVehicle:
             self.link.send(c.encode_takeoff(sysid, compid, action.height_m))
         elif isinstance(action, RequestStreams):
             self._last_stream_request_s = self._clock()
-            for msg_id, hz in (
-                (ev.MSG_ID_LOCAL_POSITION_NED, self._pose_rate_hz),
-                (ev.MSG_ID_ATTITUDE, self._pose_rate_hz),
-                (ev.MSG_ID_EXTENDED_SYS_STATE, 2.0),
-            ):
-                self.link.send(c.encode_set_message_interval(sysid, compid, msg_id, hz))
+            # One datagram: an autopilot that starts a stream at its request then starts the
+            # two pose streams on the same step, so a tick never waits for the second half of
+            # a pose (the split between them adds to the pose-to-setpoint latency).
+            self.link.send(
+                b"".join(
+                    c.encode_set_message_interval(sysid, compid, msg_id, hz)
+                    for msg_id, hz in (
+                        (ev.MSG_ID_LOCAL_POSITION_NED, self._pose_rate_hz),
+                        (ev.MSG_ID_ATTITUDE, self._pose_rate_hz),
+                        (ev.MSG_ID_EXTENDED_SYS_STATE, 2.0),
+                    )
+                )
+            )
             if self._want_origin:
                 self.link.send(c.encode_request_message(sysid, compid, ev.MSG_ID_GPS_GLOBAL_ORIGIN))
                 self.link.send(c.encode_request_message(sysid, compid, ev.MSG_ID_HOME_POSITION))

@@ -15,6 +15,9 @@ autopilot: px4                      # refuse to fly anything else
 control:
   rate_hz: 50
   pose_rate_hz: 50
+  phase_lock: true                  # slew the tick grid to sit just after the pose arrivals
+  early_wake: true                  # start the tick on the fresh pose, <= 20 % before its deadline
+  early_wake_window: 0.2            # that bound, as a fraction of the period (at most 0.2)
 scenario: ../paper_sec41.yaml       # obstacles, vehicle limits and the default goal
 obstacle_clock: vehicle             # scripted obstacles start at the vehicle's boot
 engagement: wait
