@@ -6,11 +6,19 @@ obstacle-rich flight the bench reads, per tick, from the daemon's flight log:
 
 * ``compute``: tick wake-up -> setpoint handed to the socket (estimate, obstacles, law, state
   machine, encode, send);
-* ``deadline->out``: the tick's absolute deadline -> setpoint out (adds the wake-up jitter);
+* ``deadline->out``: the tick's absolute deadline -> setpoint out (adds the wake-up jitter;
+  negative when an early-woken tick had its setpoint out before its deadline);
 * ``pose-in->out``: receive stamp of the pose the tick used -> setpoint out. This includes the
-  wait for the next deadline: the loop runs on its own clock (setpoints only from the tick), so
-  without phase lock the pose waits up to one period; with ``control.phase_lock`` the tick grid
-  is slewed to sit just after the pose arrivals. Each rate runs with phase lock off and on.
+  wait for the tick: the loop runs on its own clock (setpoints only from the tick), so without
+  phase lock and early wake the pose waits up to one period; ``control.phase_lock`` slews the
+  tick grid to sit just after the pose arrivals, and ``control.early_wake`` starts the tick as
+  soon as the fresh pose is complete if its deadline is at most ``early_wake_window`` of a
+  period away (else the tick runs at its deadline, as without it);
+* ``early``: the share of ticks that started early, and the median / max of how early (ms);
+* ``old pose``: ticks that used a pose at least half a period old, i.e. that ran just before
+  their pose arrived and used the one a period older (these make the p99).
+
+Each rate runs with every combination of ``--phase-lock`` and ``--early-wake`` asked for.
 
 The mock's physics (which paces its streams) runs at max(100 Hz, rate), so the pose stream
 really arrives at the rate the daemon requests (at 100 Hz physics a 200 Hz request gives 100 Hz).
@@ -18,7 +26,7 @@ really arrives at the rate the daemon requests (at 100 Hz physics a 200 Hz reque
 period): pose-in->out uses the older of the two, so it cannot go below the split.
 
 Usage: .venv/bin/python bench/bench_latency.py [--rates 50,200] [--phase-lock off,on]
-       [--window 8] [--json]
+       [--early-wake off,on] [--window 8] [--json]
 """
 
 from __future__ import annotations
@@ -82,7 +90,9 @@ def pct(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(q * len(s)))]
 
 
-def run(rate_hz: float, window_s: float, tmp: Path, phase_lock: bool) -> dict[str, Any]:
+def run(
+    rate_hz: float, window_s: float, tmp: Path, phase_lock: bool, early_wake: bool
+) -> dict[str, Any]:
     scen = scenario(tmp)
     cfg = MockConfig(
         autopilot="px4", udp_listen=("127.0.0.1", 0), udp_targets=(),
@@ -90,14 +100,16 @@ def run(rate_hz: float, window_s: float, tmp: Path, phase_lock: bool) -> dict[st
     )  # fmt: skip
     vehicle = ThreadedMockVehicle(cfg.with_scenario(load_scenario(scen)))
     vehicle.start()
-    log = tmp / f"log_{int(rate_hz)}_{int(phase_lock)}.csv"
+    tag = f"{int(rate_hz)}_{int(phase_lock)}{int(early_wake)}"
+    log = tmp / f"log_{tag}.csv"
     mission = {
         "connection": {"url": f"udpout:127.0.0.1:{vehicle.udp_port}"},
         "scenario": str(scen), "engagement": "auto", "takeoff_height_m": 3.0,
-        "control": {"rate_hz": rate_hz, "pose_rate_hz": rate_hz, "phase_lock": phase_lock},
+        "control": {"rate_hz": rate_hz, "pose_rate_hz": rate_hz, "phase_lock": phase_lock,
+                    "early_wake": early_wake},
         "flight_log": str(log),
     }  # fmt: skip
-    mpath = tmp / f"mission_{int(rate_hz)}_{int(phase_lock)}.yaml"
+    mpath = tmp / f"mission_{tag}.yaml"
     mpath.write_text(yaml.safe_dump(mission), encoding="utf-8")
     proc = subprocess.Popen(
         [sys.executable, "-m", "companion", "run", str(mpath)], cwd=ROOT,
@@ -120,17 +132,25 @@ def run(rate_hz: float, window_s: float, tmp: Path, phase_lock: bool) -> dict[st
     rows = rows[len(rows) // 10 :]  # steady part
     compute = [float(r["compute_s"]) * 1e3 for r in rows]
     late = [float(r["late_s"]) * 1e3 for r in rows]
-    out = [c + lt for c, lt in zip(compute, late, strict=True)]
-    pose = [float(r["pose_age_s"]) * 1e3 + c for r, c in zip(rows, compute, strict=True)]
+    early = [float(r["early_s"]) * 1e3 for r in rows]
+    out = [c + lt - e for c, lt, e in zip(compute, late, early, strict=True)]
+    age = [float(r["pose_age_s"]) * 1e3 for r in rows]
+    pose = [a + c for a, c in zip(age, compute, strict=True)]
+    leads = [e for e in early if e > 0.0] or [0.0]
+    half_period_ms = 500.0 / rate_hz
     return {
         "rate_hz": rate_hz,
         "phase_lock": phase_lock,
+        "early_wake": early_wake,
         "obstacles": OBSTACLES,
         "ticks": len(rows),
         "overruns": int(rows[-1]["overruns"]) if rows else 0,
         "compute_ms": (statistics.median(compute), pct(compute, 0.99)),
         "deadline_to_out_ms": (statistics.median(out), pct(out, 0.99)),
         "pose_in_to_out_ms": (statistics.median(pose), pct(pose, 0.99)),
+        "early_pct": 100.0 * sum(e > 0.0 for e in early) / max(1, len(rows)),
+        "early_ms": (statistics.median(leads), max(leads)),
+        "old_pose_ticks": sum(a >= half_period_ms for a in age),
         "cpu_pct": 100.0 * (c1 - c0) / (w1 - w0),
         "att_split_ms": split_ms,
     }
@@ -152,30 +172,36 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rates", default="50,200")
     ap.add_argument("--phase-lock", default="off,on", help="control.phase_lock settings to run")
+    ap.add_argument("--early-wake", default="off,on", help="control.early_wake settings to run")
     ap.add_argument("--window", type=float, default=8.0, help="seconds of steady flight measured")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     results = []
     with tempfile.TemporaryDirectory() as d:
+        locks, wakes = args.phase_lock.split(","), args.early_wake.split(",")
+        for flag, values in (("--phase-lock", locks), ("--early-wake", wakes)):
+            if bad := [v for v in values if v not in ("on", "off")]:
+                ap.error(f"{flag} takes on and/or off, not {bad[0]!r}")
         for rate in (float(r) for r in args.rates.split(",")):
-            for lock in args.phase_lock.split(","):
-                if lock not in ("on", "off"):
-                    ap.error(f"--phase-lock takes on and/or off, not {lock!r}")
-                results.append(run(rate, args.window, Path(d), lock == "on"))
+            for lock in locks:
+                for wake in wakes:
+                    results.append(run(rate, args.window, Path(d), lock == "on", wake == "on"))
     if args.json:
         print(json.dumps(results))
         return 0
     print(f"daemon vs sitl_mock on loopback, {OBSTACLES} obstacles, default law (median / p99, ms)")
-    print(f"{'rate':>6} {'lock':>4} {'ticks':>6} {'overruns':>8} {'compute':>15} "
-          f"{'deadline->out':>15} {'pose-in->out':>15} {'CPU %core':>10} "
-          f"{'att split':>9}")  # fmt: skip
+    print(f"{'rate':>6} {'lock':>4} {'early':>5} {'ticks':>6} {'overruns':>8} {'compute':>15} "
+          f"{'deadline->out':>15} {'pose-in->out':>15} {'early % / med / max':>21} "
+          f"{'old pose':>8} {'CPU %core':>10} {'att split':>9}")  # fmt: skip
     for r in results:
         cells = [f"{a:6.3f} / {b:6.3f}" for a, b in
                  (r["compute_ms"], r["deadline_to_out_ms"], r["pose_in_to_out_ms"])]  # fmt: skip
         lock = "on" if r["phase_lock"] else "off"
-        print(f"{r['rate_hz']:6.0f} {lock:>4} {r['ticks']:6d} {r['overruns']:8d} {cells[0]:>15} "
-              f"{cells[1]:>15} {cells[2]:>15} {r['cpu_pct']:10.1f} "
-              f"{r['att_split_ms']:9.2f}")  # fmt: skip
+        wake = "on" if r["early_wake"] else "off"
+        lead = f"{r['early_pct']:5.1f} / {r['early_ms'][0]:5.2f} / {r['early_ms'][1]:5.2f}"
+        tail = f"{r['old_pose_ticks']:8d} {r['cpu_pct']:10.1f} {r['att_split_ms']:9.2f}"
+        print(f"{r['rate_hz']:6.0f} {lock:>4} {wake:>5} {r['ticks']:6d} {r['overruns']:8d} "
+              f"{cells[0]:>15} {cells[1]:>15} {cells[2]:>15} {lead:>21} {tail}")  # fmt: skip
     return 0
 
 
