@@ -94,6 +94,10 @@ def _floats(values: Sequence[float]) -> str:
     return text.replace("nan", "") if "nan" in text else text
 
 
+BATCH_ROWS = 16
+"""Rows formatted together (at 200 Hz a batch takes well under a period)."""
+
+
 class FlightLog:
     """Writes `TickRecord` rows to a CSV file; flushes about once a second and on close.
 
@@ -115,6 +119,7 @@ class FlightLog:
         self._writer.writerow(header)
         self._side: io.TextIOWrapper | None = None  # opened when a non-fixed obstacle appears
         self._last_flush_t = -math.inf
+        self._pending: list[TickRecord] = []
         self.rows = 0
 
     def _write_sidecar(self, t_s: float, rows: list[tuple[str, list[float], float, float]]) -> None:
@@ -128,9 +133,35 @@ class FlightLog:
         )
 
     def write(self, rec: TickRecord) -> None:
-        """Append one row."""
+        """Append one row.
+
+        Rows are formatted in batches of up to `BATCH_ROWS` (and at least once a second, when
+        the file is flushed): formatting one row right after the loop woke ran about eight
+        times slower than in a batch (cold caches), and was the tick's largest cost after the
+        law. So ``rec`` is read later: its arrays must not be changed after this call (the
+        daemon's are all made fresh each tick).
+        """
         if self._file is None:
             return
+        self._pending.append(rec)
+        self.rows += 1
+        flush = rec.t_s - self._last_flush_t >= 1.0
+        if flush or len(self._pending) >= BATCH_ROWS:
+            self._drain()
+        if flush:
+            self._file.flush()
+            if self._side is not None:
+                self._side.flush()
+            self._last_flush_t = rec.t_s
+
+    def _drain(self) -> None:
+        """Format and write every pending row."""
+        assert self._file is not None
+        pending, self._pending = self._pending, []
+        self._file.write("".join([self._line(rec) for rec in pending]))
+
+    def _line(self, rec: TickRecord) -> str:
+        """One CSV row for ``rec`` (writes its sidecar rows, if any, on the way)."""
         nan3 = (math.nan, math.nan, math.nan)
         pos = rec.pos_ned_m
         p = pos.tolist() if pos is not None else nan3
@@ -170,7 +201,6 @@ class FlightLog:
         ))  # fmt: skip
         if seg4:
             line += "," + _floats(seg4)
-        self._file.write(line + "\n")
         if index is not self._index or len(o.ids) != len(self.obstacle_ids):
             extra = [
                 (oid, centres[k], radii[k], h[k])
@@ -179,16 +209,12 @@ class FlightLog:
             ]
             if extra:
                 self._write_sidecar(rec.t_s, extra)
-        self.rows += 1
-        if rec.t_s - self._last_flush_t >= 1.0:
-            self._file.flush()
-            if self._side is not None:
-                self._side.flush()
-            self._last_flush_t = rec.t_s
+        return line + "\n"
 
     def close(self) -> None:
-        """Flush and close (idempotent)."""
+        """Write the pending rows, flush and close (idempotent)."""
         if self._file is not None:
+            self._drain()
             self._file.flush()
             self._file.close()
             self._file = None

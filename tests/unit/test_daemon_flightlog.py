@@ -108,3 +108,23 @@ def test_obstacles_unknown_at_open_go_to_the_sidecar_and_back_into_the_trace(
     np.testing.assert_allclose(trace.obstacle_pos_ned_m[3, 1], [0.0, 3.0, -3.0])
     np.testing.assert_allclose(trace.obstacle_radius_m, [0.5, 0.25])
     assert write_figures(trace, tmp_path / "fig")  # NaN stretches draw without error
+
+
+def test_rows_reach_the_file_at_each_flush_and_all_of_them_on_close(tmp_path: Path) -> None:
+    path = tmp_path / "f.csv"
+    log = FlightLog(path, ("ball", "pole"))
+
+    def on_disk() -> int:
+        with path.open() as fh:
+            return len(list(csv.DictReader(fh)))
+
+    for k in range(60):  # 50 Hz for 1.2 s: batches of rows, a flush at t = 0 and t = 1.0
+        log.write(record(0.02 * k, (0.02 * k, 0.0, -2.0)))
+        if k == 50:
+            assert on_disk() == 51  # the row that triggered the flush is on disk
+    assert log.rows == 60
+    log.close()
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [float(r["t_s"]) for r in rows] == pytest.approx([0.02 * k for k in range(60)])
+    assert [float(r["pos_n_m"]) for r in rows] == pytest.approx([0.02 * k for k in range(60)])
