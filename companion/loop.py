@@ -28,7 +28,6 @@ from __future__ import annotations
 import asyncio
 import itertools
 import math
-import statistics
 import time
 from collections import deque
 from collections.abc import Callable
@@ -271,12 +270,18 @@ class PhaseLock:
 
     def _estimate(self) -> tuple[float, float] | None:
         """(pose period, a time on the arrival phase), or None unless the stream is locked."""
-        rx = list(self._rx)
-        if len(rx) < self.params.min_samples:
+        rx = self._rx
+        count = len(rx)
+        if count < self.params.min_samples:
             return None
+        # Plain comprehensions and sorts instead of statistics: this runs every tick, right
+        # after a wake-up, where each extra call layer costs several times its hot price.
+        times = list(rx)
+        intervals = [b - a for a, b in itertools.pairwise(times)]
+        intervals.sort()
         # The (low) median interval ignores a minority of lost poses (doubled intervals) and,
         # unlike the plain median, never averages two different intervals into a false match.
-        measured = statistics.median_low(b - a for a, b in itertools.pairwise(rx))
+        measured = intervals[(len(intervals) - 1) // 2]
         if measured <= 0.0:
             return None
         ratio = self.period_s / measured
@@ -284,13 +289,15 @@ class PhaseLock:
         if n < 1 or abs(ratio - n) > self.params.rate_tolerance * n:
             return None  # slower than the loop, or no whole multiple of its rate
         period = self.period_s / n
-        last = rx[-1]
-        phases = [_wrap(t - last, period) for t in rx]
-        centre = statistics.median(phases)
+        half = 0.5 * period
+        last = times[-1]
+        phases = sorted([(t - last + half) % period - half for t in times])
+        mid = count // 2
+        centre = phases[mid] if count % 2 else 0.5 * (phases[mid - 1] + phases[mid])
         # Three quarters of the arrivals must agree on the phase: a few delayed poses pass,
         # a stream at a near-miss rate (its phase drifts or alternates) does not.
-        spread = sorted(abs(_wrap(p - centre, period)) for p in phases)
-        if spread[(3 * len(spread)) // 4 - 1] > self.params.max_spread_fraction * period:
+        spread = sorted([abs((p - centre + half) % period - half) for p in phases])
+        if spread[(3 * count) // 4 - 1] > self.params.max_spread_fraction * period:
             return None
         return period, last + centre
 
