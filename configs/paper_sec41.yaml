@@ -38,7 +38,7 @@ controller:
   # paper_exact (as published, corrected) or paper_limited (clipped to the vehicle's limits).
   law: default
   # The default law runs as a compiled (numba) kernel; `compiled: false` runs its pure-Python
-  # reference, which gives the same commands bit for bit, 2-5 times slower.
+  # reference, which gives the same commands bit for bit, 3-5 times slower.
   safety: {compiled: true}
 sim:
   duration_s: 40.0

@@ -291,7 +291,6 @@ def blf_field_numpy(
     g: FloatArray,
     obstacles: Obstacles,
     params: HolonomicParams,
-    rows: RowProducts | None = None,
 ) -> FieldResult:
     """Vectorised twin of `blf_field_scalar` (faster for many obstacles); same result.
 
@@ -301,7 +300,7 @@ def blf_field_numpy(
     c1, c2, margin = params.c1, params.c2, params.goal_margin_m
     eta, r = obstacles.vel_ned_m_s, obstacles.radius_m
     r2 = r * r
-    n, nn, ne = rows if rows is not None else row_products(p, obstacles)
+    n, nn, ne = row_products(p, obstacles)
     h = nn - r2
     e = p - g
     attract = 2.0 * c1 * e
@@ -479,18 +478,18 @@ class HolonomicBLF:
         return out, new_memory
 
     def evaluate(
-        self, memory: HolonomicMemory, inp: Inputs, rows: RowProducts | None = None
+        self, memory: HolonomicMemory, inp: Inputs
     ) -> tuple[
         list[float], float, float, list[float] | FloatArray, str, frozenset[str], HolonomicMemory
     ]:
-        """Float-level core of `step` (inputs from `prepare_inputs`; ``rows`` optional).
+        """Float-level core of `step` (inputs from `prepare_inputs`).
 
         Returns:
             (velocity NED list, yaw rate, V, h, phase, limits active, next memory).
         """
         prm = self.params
         if inp.obst_pos is None or inp.obst_vel is None or inp.radius is None:
-            field = blf_field_numpy(np.array(inp.p), np.array(inp.g), inp.obstacles, prm, rows)
+            field = blf_field_numpy(np.array(inp.p), np.array(inp.g), inp.obstacles, prm)
         else:
             field = blf_field_scalar(
                 inp.p, inp.g, inp.obst_pos, inp.obst_vel, inp.radius, params=prm
@@ -519,9 +518,8 @@ class HolonomicBLF:
     ) -> tuple[list[float], float, float, str, HolonomicMemory]:
         """The command for an evaluated field: escape or navigate, speed clip, heading.
 
-        Split from `evaluate` so that the safety filter's fused path, which computes the field
-        in its own loop, shares this code. Adds the names of the limits that acted to
-        ``limits``.
+        Adds the names of the limits that acted to ``limits``. `companion.control.kernel`
+        ports this function line by line: a change here must be made there too.
 
         Returns:
             (velocity NED list, yaw rate, V, phase, next memory).

@@ -7,11 +7,12 @@ numba compiles this module's loop to machine code once (cached on disk beside th
 in ``NUMBA_CACHE_DIR``); a call then costs well under a microsecond plus a few nanoseconds per
 obstacle.
 
-This is a line-by-line port of the pure-Python reference in `companion.control.safety`
-(``SafetyFilter._step_holonomic_scalar`` and what it calls): same expressions in the same
-order, so the results agree with the reference to rounding of ``log``/``tanh``/``atan2``/``dist``
-(tests/unit/test_kernel.py compares the two on random states). A change to the law must be
-made in both places.
+This is a line-by-line port of the pure-Python reference: `HolonomicBLF.step` on its scalar path
+(`blf_field_scalar`, `command_from_field`) followed by `SafetyFilter.filter_command` on its
+scalar path (`halfspaces_scalar`, `project_cyclic`, the clips). Same expressions in the same
+order, so the results are bit for bit the reference's (tests/unit/test_kernel.py compares the
+two on random states, every phase and every limit). A change to the law must be made in both
+places.
 
 The kernel is pure: arrays in, numbers out, no I/O. `load_kernel` returns None when numba is
 not importable, and the caller then uses the Python reference.

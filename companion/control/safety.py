@@ -36,13 +36,9 @@ import numpy as np
 from companion.control import kernel
 from companion.control.base import MAX_ABS_INPUT, ControlLaw, VehicleLimits, check_params
 from companion.control.holonomic import (
-    _NO_LIMITS,
-    FieldResult,
     HolonomicBLF,
     HolonomicMemory,
-    HolonomicParams,
     Inputs,
-    RowProducts,
     hover_output,
     prepare_inputs,
     row_products,
@@ -88,7 +84,7 @@ class SafetyParams:
         compiled: Evaluate the default law (this filter around `HolonomicBLF`) with the
             compiled kernel of `companion.control.kernel` when numba is importable. False
             (or numba missing) uses the pure-Python/numpy reference, which gives the same
-            commands to rounding but is 2-5 times slower.
+            commands (bit for bit below `numpy_min_obstacles`) but is 3-5 times slower.
     """
 
     g1_per_s: float = 1.0
@@ -171,8 +167,6 @@ def halfspaces_numpy(
     tau_s: float,
     g1: float,
     g2: float,
-    rows: RowProducts | None = None,
-    h: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Vectorised twin of `halfspaces_scalar`.
 
@@ -183,20 +177,17 @@ def halfspaces_numpy(
         tau_s: Assumed velocity time constant.
         g1: Gain of psi1.
         g2: Gain of the second condition.
-        rows: Row products already computed by the law (same position), or None.
-        h: h_i = |n_i|^2 - R_i^2 already computed by the law (same position), or None.
 
     Returns:
         (normals n, shape (m, 3); bounds b, shape (m,); |n|^2, shape (m,)) for every obstacle,
         degenerate ones (n = 0) included with |n|^2 = 0 (the caller drops them).
     """
-    n, nn, ne = rows if rows is not None else row_products(p, obstacles)
+    n, nn, ne = row_products(p, obstacles)
     w = vel - obstacles.vel_ned_m_s
     nv = n @ vel
     nw = nv - ne
     ww = rowdot(w, w)
-    if h is None:
-        h = nn - obstacles.radius_m**2
+    h = nn - obstacles.radius_m**2
     b = nv - tau_s * (ww + (g1 + g2) * nw + 0.5 * g1 * g2 * h)
     return n, b, nn
 
@@ -241,42 +232,6 @@ def _project_cyclic_path(
     return [ux, uy, uz], changed, path
 
 
-#: Loop invariants of the fused scalar path, with the two parameter objects they came from.
-_FusedConstants = tuple[
-    HolonomicParams | None,
-    SafetyParams | None,
-    float,
-    float,
-    float,
-    float,
-    float,
-    float,
-    float,
-    float,
-]
-
-
-def _fused_constants(law: HolonomicParams, safety: SafetyParams, tau_s: float) -> _FusedConstants:
-    """Products the fused loop would otherwise recompute each tick.
-
-    Each is the exact sub-expression the modular path evaluates first (Python multiplies left
-    to right: ``2.0 * c1 * e`` is ``(2.0 * c1) * e``), so precomputing it changes no rounding.
-    """
-    g1, g2 = safety.g1_per_s, safety.g2_per_s
-    return (
-        law,
-        safety,
-        law.c1,
-        2.0 * law.c1,
-        0.5 * law.c2,
-        2.0 * law.c2,
-        law.goal_margin_m,
-        tau_s,
-        g1 + g2,
-        0.5 * g1 * g2,
-    )
-
-
 class SafetyFilter(Generic[M]):
     """Wrap any `ControlLaw`: lag-aware CBF correction, then speed/accel/yaw-rate limits.
 
@@ -303,7 +258,6 @@ class SafetyFilter(Generic[M]):
         self.name = f"{inner.name}+cbf"
         tau = self.params.tau_s
         self.tau_s = self.limits.tau_s if tau is None else tau
-        self._fused_consts: _FusedConstants = (None, None, *(0.0,) * 8)
         self._packed_key: tuple[object, ...] = ()
         self._packed: FloatArray = np.zeros(0)
         self._kernel = (
@@ -330,11 +284,16 @@ class SafetyFilter(Generic[M]):
         dt_s: float,
     ) -> tuple[ControlOutput, M]:
         """Evaluate the inner law, then correct and limit its command."""
-        if isinstance(self.inner, HolonomicBLF) and isinstance(memory, HolonomicMemory):
-            # Fused path for the default law: convert and check the inputs once for both
-            # stages and build the output objects once (same result as the generic path).
-            fused, fused_memory = self._step_holonomic(self.inner, memory, state, obstacles, goal)
-            return fused, cast(M, fused_memory)
+        if (
+            self._kernel is not None
+            and self.params.compiled
+            and isinstance(self.inner, HolonomicBLF)
+            and isinstance(memory, HolonomicMemory)
+        ):
+            # The default law in one compiled call; None for inputs the kernel cannot take.
+            fast = self._step_kernel(self.inner, memory, state, obstacles, goal)
+            if fast is not None:
+                return fast[0], cast(M, fast[1])
         out, new_memory = self.inner.step(memory, state, obstacles, goal, dt_s)
         diag = out.diagnostics
         if diag.phase in ("invalid_input", "numeric_fallback"):
@@ -364,55 +323,6 @@ class SafetyFilter(Generic[M]):
             new_memory,
         )
 
-    def _step_holonomic(
-        self,
-        inner: HolonomicBLF,
-        memory: HolonomicMemory,
-        state: VehicleState,
-        obstacles: Obstacles,
-        goal: Goal,
-    ) -> tuple[ControlOutput, HolonomicMemory]:
-        m = obstacles.count
-        if self._kernel is not None and self.params.compiled:
-            fast = self._step_kernel(inner, memory, state, obstacles, goal, m=m)
-            if fast is not None:
-                return fast
-        if m < inner.params.numpy_min_obstacles and m < self.params.numpy_min_obstacles:
-            return self._step_holonomic_scalar(inner, memory, state, obstacles, goal, m=m)
-        lists_below = max(inner.params.numpy_min_obstacles, self.params.numpy_min_obstacles)
-        inp = prepare_inputs(state, obstacles, goal, lists_below)
-        if inp is None:
-            return hover_output(obstacles.count, "invalid_input"), memory
-        m = obstacles.count
-        inner_inp = (
-            inp
-            if m < inner.params.numpy_min_obstacles
-            else inp._replace(obst_pos=None, obst_vel=None, radius=None)
-        )
-        rows = None
-        if m >= min(inner.params.numpy_min_obstacles, self.params.numpy_min_obstacles):
-            rows = row_products(np.array(inp.p), obstacles)
-        u, yaw_rate, v1, h, phase, limits, new_memory = inner.evaluate(memory, inner_inp, rows)
-        if not math.isfinite(u[0] + u[1] + u[2] + yaw_rate):  # inf/nan propagate through +
-            return hover_output(m, "numeric_fallback"), memory
-        # The law's h_i (numpy path) is the filter's too: passing it saves two array passes.
-        h_law = h if isinstance(h, np.ndarray) else None
-        u, yaw_rate, added = self.filter_command(u, yaw_rate, inp, rows, h=h_law)
-        if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
-            return hover_output(m, "numeric_fallback"), memory
-        return (
-            ControlOutput(
-                VelocityCommand(np.array(u), yaw_rate),
-                Diagnostics(
-                    v1=v1,
-                    h=np.asarray(h, dtype=np.float64),
-                    phase=phase,
-                    limits_active=limits | added if added else limits,
-                ),
-            ),
-            new_memory,
-        )
-
     def _step_kernel(
         self,
         inner: HolonomicBLF,
@@ -420,8 +330,6 @@ class SafetyFilter(Generic[M]):
         state: VehicleState,
         obstacles: Obstacles,
         goal: Goal,
-        *,
-        m: int,
     ) -> tuple[ControlOutput, HolonomicMemory] | None:
         """The default law through the compiled kernel; None if the inputs need the reference.
 
@@ -432,6 +340,7 @@ class SafetyFilter(Generic[M]):
         fn = self._kernel
         if fn is None:
             return None
+        m = obstacles.count
         p, vel, g = state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m
         op, ov, rad = obstacles.pos_ned_m, obstacles.vel_ned_m_s, obstacles.radius_m
         if not (
@@ -490,159 +399,6 @@ class SafetyFilter(Generic[M]):
             new_memory,
         )
 
-    def _step_holonomic_scalar(
-        self,
-        inner: HolonomicBLF,
-        memory: HolonomicMemory,
-        state: VehicleState,
-        obstacles: Obstacles,
-        goal: Goal,
-        *,
-        m: int,
-    ) -> tuple[ControlOutput, HolonomicMemory]:
-        """Default law for a few obstacles, all in pure-Python floats, in one pass.
-
-        Performance: at m <= 10 the tick is dominated by interpreter overhead, not arithmetic,
-        so this path converts and checks the inputs inline (as `prepare_inputs` does), builds
-        the law's field and the filter's half-spaces in one loop over the obstacles (sharing
-        n = p - o_i and |n|^2), and builds each output object once. Every expression is the
-        one of `blf_field_scalar`, `halfspaces_scalar`, `project_cyclic` and `filter_command`,
-        in the same order, so the result is bit-for-bit the one of the modular path
-        (tests/unit/test_safety.py checks the two paths against each other).
-        """
-        p = state.pos_ned_m.tolist()
-        vel = state.vel_ned_m_s.tolist()
-        g = goal.pos_ned_m.tolist()
-        yaw, goal_yaw = float(state.yaw_rad), float(goal.yaw_rad)
-        # The same checks as `prepare_inputs`: nan, inf and implausible magnitudes are invalid.
-        head = p + vel + g
-        if not sum(map(abs, head)) + abs(yaw) + abs(goal_yaw) <= MAX_ABS_INPUT:
-            return hover_output(m, "invalid_input"), memory
-        if m:
-            op = obstacles.pos_ned_m.ravel().tolist()
-            ov = obstacles.vel_ned_m_s.ravel().tolist()
-            rad = obstacles.radius_m.tolist()
-            if (
-                not sum(map(abs, op)) + sum(map(abs, ov)) + sum(rad) <= MAX_ABS_INPUT * m
-                or min(rad) < 0.0
-            ):
-                return hover_output(m, "invalid_input"), memory
-        else:
-            op = ov = rad = []
-        inp = Inputs(p, vel, yaw, g, goal_yaw, obstacles, op, ov, rad)
-        field, halfspaces = self._field_and_halfspaces(inner, inp, op, ov, rad)
-        limits: set[str] = set()
-        u, yaw_rate, v1, phase, new_memory = inner.command_from_field(
-            memory, field, limits, inp=inp
-        )
-        if not math.isfinite(u[0] + u[1] + u[2] + yaw_rate):  # inf/nan propagate through +
-            return hover_output(m, "numeric_fallback"), memory
-        if m:
-            u, changed, _ = _project_cyclic_path(u, halfspaces, self.params.sweeps)
-            if changed:
-                limits.add("cbf")
-        u, yaw_rate = self._clip(u, yaw_rate, vel, limits)
-        if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
-            return hover_output(m, "numeric_fallback"), memory
-        # Positional arguments: keyword construction of the frozen dataclass costs ~0.2 us more.
-        diag = Diagnostics(
-            v1,
-            np.array(field.h),  # a list of Python floats (possibly empty) gives float64
-            math.nan,
-            math.nan,
-            frozenset(limits) if limits else _NO_LIMITS,
-            phase,
-        )
-        return ControlOutput(VelocityCommand(np.array(u), yaw_rate), diag), new_memory
-
-    def _field_and_halfspaces(
-        self,
-        inner: HolonomicBLF,
-        inp: Inputs,
-        obst_pos: list[float],
-        obst_vel: list[float],
-        radius: list[float],
-    ) -> tuple[FieldResult, list[tuple[float, float, float, float, float]]]:
-        """`blf_field_scalar` and `halfspaces_scalar` fused into one loop (same expressions).
-
-        Performance: the loop overhead, the unpacking of the obstacle and n = p - o_i,
-        |n_i|^2 are paid once instead of twice; loop-invariant products are bound to locals.
-        """
-        consts = self._fused_consts
-        if consts[0] is not inner.params or consts[1] is not self.params:
-            consts = self._fused_consts = _fused_constants(inner.params, self.params, self.tau_s)
-        _, _, c1, c1x2, half_c2, c2x2, margin, tau_s, g12, half_g1g2 = consts
-        px, py, pz = inp.p
-        vx, vy, vz = inp.vel
-        gx0, gy0, gz0 = inp.g
-        ex, ey, ez = px - gx0, py - gy0, pz - gz0
-        gx, gy, gz = c1x2 * ex, c1x2 * ey, c1x2 * ez
-        attract = (gx, gy, gz)
-        bsum = 0.0  # sum of L_i^2
-        s_obst = 0.0  # S / (2 c2)
-        hs: list[float] = []
-        halfspaces: list[tuple[float, float, float, float, float]] = []
-        hs_append, hsp_append = hs.append, halfspaces.append
-        floored = False
-        deepest = -1
-        worst = math.inf
-        log = math.log
-        ip, iv = iter(obst_pos), iter(obst_vel)
-        # zip over the same iterator three times groups the flat lists into (x, y, z) triples
-        # at C speed (cheaper than index arithmetic in the loop). Not strict=True: the keyword
-        # alone costs 0.14 us, and the lists come from (m, 3) arrays (as in blf_field_scalar).
-        for ox, oy, oz, ex_, ey_, ez_, r in zip(ip, ip, ip, iv, iv, iv, radius):  # noqa: B905
-            nx, ny, nz = px - ox, py - oy, pz - oz
-            nn = nx * nx + ny * ny + nz * nz
-            r2 = r * r
-            h = nn - r2
-            hs_append(h)
-            if nn > 1e-18:  # at the centre no direction increases h; the law's escape acts
-                wx, wy, wz = vx - ex_, vy - ey_, vz - ez_
-                b = (
-                    nx * vx
-                    + ny * vy
-                    + nz * vz
-                    - tau_s
-                    * (
-                        wx * wx
-                        + wy * wy
-                        + wz * wz
-                        + g12 * (nx * wx + ny * wy + nz * wz)
-                        + half_g1g2 * h
-                    )
-                )
-                hsp_append((nx, ny, nz, b, nn))
-            if h <= 0.0:
-                depth = h / r2 if r2 > 0.0 else -math.inf
-                if depth < worst:
-                    worst, deepest = depth, len(hs) - 1  # this obstacle's index
-                continue
-            if deepest >= 0:
-                continue  # inside some zone: only h and the deepest zone matter from here on
-            qx, qy, qz = gx0 - ox, gy0 - oy, gz0 - oz
-            hg = qx * qx + qy * qy + qz * qz - r2
-            hmin = margin * (2.0 * r + margin)  # (r + margin)^2 - r^2
-            if hg < hmin or hg <= 0.0:  # hg = 0: a zero-radius obstacle at the goal
-                if hmin <= 0.0:
-                    continue  # zero radius and zero margin at the goal: no barrier is definable
-                hg = hmin
-                floored = True
-                kq = 0.0
-            else:
-                kq = (qx * ex_ + qy * ey_ + qz * ez_) / hg
-            lg = log(hg / h)
-            bsum += lg * lg
-            inv_h = 1.0 / h
-            t = c2x2 * (lg * inv_h)
-            gx -= t * nx
-            gy -= t * ny
-            gz -= t * nz
-            s_obst += lg * ((nx * ex_ + ny * ey_ + nz * ez_) * inv_h - kq)
-        v1 = c1 * (ex * ex + ey * ey + ez * ez) + half_c2 * bsum
-        field = FieldResult(v1, (gx, gy, gz), c2x2 * s_obst, hs, floored, deepest, attract)
-        return field, halfspaces
-
     def _clip(
         self, u: list[float], yaw_rate_rad_s: float, vel: list[float], added: set[str]
     ) -> tuple[list[float], float]:
@@ -671,13 +427,8 @@ class SafetyFilter(Generic[M]):
         u: list[float],
         yaw_rate_rad_s: float,
         inp: Inputs,
-        rows: RowProducts | None = None,
-        *,
-        h: FloatArray | None = None,
     ) -> tuple[list[float], float, frozenset[str]]:
         """Float-level core: correct ``u`` for every obstacle, then clip.
-
-        ``rows`` are the law's row products at the same position (numpy path), if computed.
 
         Returns:
             (command, yaw rate, names of the corrections that changed it).
@@ -688,7 +439,7 @@ class SafetyFilter(Generic[M]):
         m = obstacles.count
         if m:
             if m >= prm.numpy_min_obstacles:
-                u, changed = self._project_many(u, p, vel, obstacles, rows, h=h)
+                u, changed = self._project_many(u, p, vel, obstacles)
             else:
                 op, ov, rad = inp.obst_pos, inp.obst_vel, inp.radius
                 if op is None or ov is None or rad is None:
@@ -710,9 +461,6 @@ class SafetyFilter(Generic[M]):
         p: list[float],
         vel: list[float],
         obstacles: Obstacles,
-        rows: RowProducts | None = None,
-        *,
-        h: FloatArray | None = None,
     ) -> tuple[list[float], bool]:
         """Numpy path for many obstacles: project only on the rows that can bind.
 
@@ -730,8 +478,6 @@ class SafetyFilter(Generic[M]):
             tau_s=self.tau_s,
             g1=prm.g1_per_s,
             g2=prm.g2_per_s,
-            rows=rows,
-            h=h,
         )
         gap = b - n @ np.array(u)
         valid = nn > 1e-18
