@@ -120,6 +120,8 @@ class DaemonReport:
     ticks: int = 0
     overruns: int = 0
     late_max_s: float = 0.0
+    early_ticks: int = 0
+    """Ticks that started before their deadline on a fresh pose (``control.early_wake``)."""
     setpoints_sent: int = 0
     bad_messages: int = 0
     stop_action_sent: bool = False
@@ -755,6 +757,7 @@ class Daemon:
         r.ticks = stats.ticks
         r.overruns = stats.overruns
         r.late_max_s = stats.late_max_s
+        r.early_ticks = stats.early
         r.bad_messages = self.vehicle.bad_messages
         r.tracks = self.track_counters()
         if r.tracks is not None:
@@ -764,8 +767,9 @@ class Daemon:
             self._log.close()
         self.vehicle.close()
         logger.info(
-            "daemon stopped in %s after %d ticks (%d overruns, max lateness %.2f ms)",
-            r.final_state.value, r.ticks, r.overruns, 1000 * r.late_max_s,
+            "daemon stopped in %s after %d ticks (%d overruns, max lateness %.2f ms, "
+            "%d early on a fresh pose)",
+            r.final_state.value, r.ticks, r.overruns, 1000 * r.late_max_s, r.early_ticks,
         )  # fmt: skip
 
 

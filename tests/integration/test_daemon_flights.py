@@ -49,6 +49,12 @@ def test_auto_engagement_flies_the_scenario_to_the_goal_without_collision(
     assert len(rows) == result.daemon.ticks
     assert {r["state"] for r in rows} >= {"engaging", "navigating", "holding"}
     assert all((tmp_path / f).is_file() for f in ("motion_3d.png", "report.json"))
+    # Early wake (on by default): ticks started on their fresh pose, never more than the
+    # window (20 % of the 20 ms period) before their deadline, and never late and early at once.
+    early = [(float(r["early_s"]), float(r["late_s"])) for r in rows if float(r["early_s"]) > 0.0]
+    assert len(early) == result.daemon.early_ticks > 0
+    assert max(e for e, _ in early) <= 0.2 * 0.02 + 1e-6
+    assert all(late == 0.0 for _, late in early)
 
 
 def test_demo_command_prints_one_json_object_from_the_mock_report(tmp_path: Path) -> None:
