@@ -338,7 +338,7 @@ still makes its tick, and one arriving up to the rest of the window early (plus
 `EarlyWake.lead_s`) starts it at once or at the window's opening. A late pose costs a period
 (the tick uses the previous one), an early one only its earliness, hence the lean to the late
 side. Measured on the bench (bench/bench_latency.py): 0.6 left 2-3 % of the 200 Hz ticks on a
-pose one period old (the mock's poses arrive spread over about 1.5 ms), 0.8 under 0.6 %.
+pose one period old (the mock's poses arrive spread over about 1.5 ms), 0.8 left 0.3-0.7 %.
 """
 
 
