@@ -636,7 +636,7 @@ class Daemon:
                 autopilot is not the expected one.
         """
         self._halt = asyncio.Event()
-        # A law without a compiled kernel (numba missing) is 2-5 times slower: say which runs.
+        # A law without a compiled kernel (numba missing) is 3-5 times slower: say which runs.
         logger.info("law %s, backend: %s", self.law.name, getattr(self.law, "backend", "python"))
         if self._wants_tracks:
             self._open_tracks()
