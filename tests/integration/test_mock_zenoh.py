@@ -14,6 +14,7 @@ sim time that stamp maps back to (``vehicle.sim_clock.sim_s``), whatever the del
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import select
 import signal
@@ -54,6 +55,10 @@ SEC41 = load_scenario(ROOT / "configs" / "paper_sec41.yaml")
 IDS = ("sphere-1", "sphere-2", "sphere-3")
 KEYS = KeySpace("blf")
 DEADLINE_S = 10.0
+# Samples per track left out of rate statistics: the first ones after a subscriber joins can
+# arrive while Zenoh is still completing the route. One CI run had a 50-tick hole, position not
+# recorded; a failure now prints where the widest gap is.
+WARM_UP_SAMPLES = 20
 
 
 def endpoint(port: int) -> str:
@@ -192,15 +197,24 @@ async def test_every_obstacle_of_paper_sec41_reaches_companions_track_table_at_i
             sub = TrackSubscriber(session, table, KEYS, asyncio.get_running_loop())
             with sub:
                 async with asyncio.timeout(DEADLINE_S):
-                    while len(table) < 3 or min(raw.counts().values(), default=0) < 20:
+                    while (
+                        len(table) < 3
+                        or min(raw.counts().values(), default=0) < 20
+                        or sub.stats["received"] < 60
+                    ):
                         sub.updated.clear()
                         await sub.updated.wait()
                 now_mono_s, now_utc_ns = time.monotonic(), time.time_ns()
                 seen = table.obstacles(now_mono_s)
+                transport = dict(sub.stats)
             samples = raw.by_id()
         assert table.track_ids() == tuple(f"sim/{i}" for i in IDS)
         assert table.rejected_total() == 0, table.counters
-        assert table.counters["accepted"] >= 60
+        # Newest-wins handover: a sample superseded before the loop drained it is coalesced,
+        # never lost to the table, so what was handed over is what was accepted.
+        assert transport["overflow"] == transport["callback_errors"] == 0, transport
+        assert table.counters["accepted"] == transport["ingested"] >= 3, transport
+        assert transport["ingested"] + transport["pending"] <= transport["received"], transport
         assert sorted(samples) == sorted(IDS)
         assert_true_states(vehicle, [s for per_id in samples.values() for s in per_id])
         clock = vehicle.sim_clock()
@@ -233,19 +247,24 @@ def test_the_drop_rate_acts_as_configured_and_stamps_follow_sim_time_at_speed_2(
     vehicle, raw = tracked_mock(
         speed_factor=2.0, rate_hz=rate_hz, faults=TrackFaults(drop_rate=0.2, seed=1)
     )
-    samples = raw.wait_per_track(150)
+    samples = raw.wait_per_track(150 + WARM_UP_SAMPLES)
     clock = vehicle.sim_clock()
     missing = expected = 0
-    for per_id in samples.values():
+    widest: tuple[int, str, int] = (0, "", 0)  # (gap in ticks, id, sample index): diagnostics
+    for oid, per_id in samples.items():
         ticks = [round(clock.sim_s(s.obj["stamp_utc_ns"]) * rate_hz) for s in per_id]
         assert ticks == sorted(set(ticks))  # in order, no duplicates
+        ticks = ticks[WARM_UP_SAMPLES:]
         expected += ticks[-1] - ticks[0] + 1
         missing += ticks[-1] - ticks[0] + 1 - len(ticks)
+        gaps = [(b - a, oid, i) for i, (a, b) in enumerate(itertools.pairwise(ticks))]
+        widest = max([widest, *gaps])
     # >= 450 received of ~560 offered: sigma of the fraction ~0.017.
-    assert 0.12 < missing / expected < 0.28, (missing, expected)
-    assert_true_states(vehicle, [s for v in samples.values() for s in v])
     stats = vehicle.track_stats()
     assert stats is not None
+    why = f"missing {missing}/{expected}; widest gap {widest}; mock {stats}"
+    assert 0.12 < missing / expected < 0.28, why
+    assert_true_states(vehicle, [s for v in samples.values() for s in v])
     assert 0.12 < stats["dropped"] / stats["offered"] < 0.28
     assert stats["invalid"] == stats["put_errors"] == stats["skipped_cycles"] == 0
     # Faults can change at run time: everything is dropped from now on.
