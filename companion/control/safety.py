@@ -36,6 +36,8 @@ import numpy as np
 from companion.control import kernel
 from companion.control.base import MAX_ABS_INPUT, ControlLaw, VehicleLimits, check_params
 from companion.control.holonomic import (
+    _CAPTURED,
+    _FREE,
     HolonomicBLF,
     HolonomicMemory,
     Inputs,
@@ -58,8 +60,6 @@ M = TypeVar("M")
 
 _SHAPE3 = (3,)
 _STATUS_MASK = kernel.CAPTURED_BIT - 1
-_CAPTURED_MEMORY = HolonomicMemory(captured=True)
-_FREE_MEMORY = HolonomicMemory(captured=False)
 #: frozenset of limit names for every bit mask the kernel can return.
 _LIMIT_SETS: tuple[frozenset[str], ...] = tuple(
     frozenset(name for bit, name in enumerate(kernel.LIMIT_NAMES) if mask >> bit & 1)
@@ -393,7 +393,7 @@ class SafetyFilter(Generic[M]):
             _LIMIT_SETS[code >> kernel.LIMIT_SHIFT],
             kernel.PHASES[status],
         )
-        new_memory = _CAPTURED_MEMORY if code & kernel.CAPTURED_BIT else _FREE_MEMORY
+        new_memory = _CAPTURED if code & kernel.CAPTURED_BIT else _FREE
         return (
             ControlOutput(VelocityCommand(out[:3], float(out[kernel.O_YAW_RATE])), diag),
             new_memory,
