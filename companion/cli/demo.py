@@ -167,33 +167,10 @@ def summarize(report: Mapping[str, Any], daemon: DaemonReport) -> dict[str, Any]
     }
 
 
-async def fly(
-    daemon: Daemon,
-    timeout_s: float,
-    settle_s: float = 1.0,
-    until: Callable[[State], bool] = lambda s: s in _DONE,
-) -> DaemonReport:
-    """Run ``daemon`` until ``until(state)`` held for ``settle_s`` or ``timeout_s`` passed."""
-    loop = asyncio.get_running_loop()
-
-    async def supervise() -> None:
-        start = loop.time()
-        done_since: float | None = None
-        while loop.time() - start < timeout_s:
-            await asyncio.sleep(0.05)
-            if until(daemon.memory.state):
-                done_since = done_since if done_since is not None else loop.time()
-                if loop.time() - done_since >= settle_s:
-                    break
-            else:
-                done_since = None
-        daemon.stop()
-
-    sup = asyncio.create_task(supervise(), name="demo-supervisor")
-    try:
-        return await daemon.run()
-    finally:
-        sup.cancel()
+async def fly(daemon: Daemon, timeout_s: float, settle_s: float = 1.0) -> DaemonReport:
+    """Run ``daemon`` until it is done (held ``settle_s``) or ``timeout_s`` passed."""
+    (report,) = await fly_fleet([daemon], timeout_s, settle_s)
+    return report
 
 
 class MockProcess:
