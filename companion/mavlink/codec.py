@@ -3,12 +3,17 @@
 The codec owns one pymavlink ``MAVLink`` object (robust parsing on) but never touches a socket or
 a clock: the transport feeds it bytes, the caller stamps the events. Wire units (degE7, mm,
 milliseconds) are converted here and nowhere else. A message that fails to parse, or a pose with
-a non-finite field, is counted in `DecodeStats` and dropped, so nothing malformed (and no NaN)
-reaches the estimator or the controller.
+a non-finite or physically impossible field, is counted in `DecodeStats` and dropped, so nothing
+malformed (no NaN, no 1e38 m) reaches the estimator or the controller.
+
+With `MavlinkCodec.setup_signing` every packet sent is signed and every packet received must
+carry a valid signature of the same key, newer than the last one of its stream: unsigned,
+wrongly signed and replayed packets are counted and dropped like any bad data.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,6 +40,8 @@ from companion.mavlink.events import (
     Heartbeat,
     LocalPosition,
     StatusText,
+    attitude_problem,
+    position_problem,
 )
 from companion.types import VelocityCommand, vec3
 
@@ -51,6 +58,10 @@ class DecodeStats:
         bad_data: Byte runs that failed to parse (bad prefix, CRC, length, signature).
         rejected: Well-formed messages with an invalid value (non-finite pose, ...).
         ignored: Well-formed messages we do not use.
+        bad_chunks: Received chunks (datagrams, stream reads) with at least one bad run.
+        unsigned: Packets dropped for carrying no signature (signing on; part of bad_data).
+        bad_signature: Packets whose signature is not of our key (part of bad_data).
+        replayed: Validly signed packets not newer than their stream's last (part of bad_data).
         last_error: Reason of the last bad or rejected message.
     """
 
@@ -59,6 +70,10 @@ class DecodeStats:
     bad_data: int = 0
     rejected: int = 0
     ignored: int = 0
+    bad_chunks: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
     last_error: str = ""
 
     @property
@@ -88,6 +103,48 @@ def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+_SIGNATURE_REJECTED = "Invalid signature"
+"""pymavlink's BAD_DATA reason for a packet refused by the signing check."""
+_NEW_STREAM_WINDOW = 6000 * 1000
+"""A stream seen for the first time may be this far behind our timestamp (1 min, as in C)."""
+
+
+class _SigningMAVLink(mavlink2.MAVLink):  # type: ignore[misc]  # pymavlink is untyped here
+    """pymavlink's parser, with the signature checked before the packet's timestamp is trusted.
+
+    pymavlink 2.4's ``check_signature`` records a packet's timestamp as its stream's latest
+    *before* comparing the signature: one forged packet with the vehicle's ids, a far-future
+    timestamp and any signature would make every genuine packet of that stream a "replay"
+    from then on. The MAVLink C library (``mavlink_signature_check``) compares the signature
+    first; so does this.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.bad_signatures = 0
+        self.replays = 0
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()
+        if digest[:6] != bytes(msgbuf[-6:]):
+            self.bad_signatures += 1
+            return False
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream)
+        if (last is not None and timestamp <= last) or (
+            last is None and timestamp + _NEW_STREAM_WINDOW < signing.timestamp
+        ):
+            self.replays += 1
+            return False
+        signing.stream_timestamps[stream] = timestamp
+        # We next sign with the larger of our timestamp and the newest one we accepted.
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+
 @dataclass(slots=True)
 class MavlinkCodec:
     """Bytes <-> events and commands, for one MAVLink 2 endpoint.
@@ -103,9 +160,10 @@ class MavlinkCodec:
     stats: DecodeStats = field(default_factory=DecodeStats)
     _sink: _Sink = field(default_factory=_Sink)
     _mav: Any = None
+    _signature_rejected: int = 0
 
     def __post_init__(self) -> None:
-        self._mav = mavlink2.MAVLink(
+        self._mav = _SigningMAVLink(
             self._sink, srcSystem=self.system_id, srcComponent=self.component_id
         )
         self._mav.robust_parsing = True
@@ -115,24 +173,81 @@ class MavlinkCodec:
         self.system_id = system_id
         self._mav.srcSystem = system_id
 
+    # -- signing -------------------------------------------------------------------------------
+
+    def setup_signing(self, key: bytes, timestamp: int, link_id: int = 0) -> None:
+        """Sign every packet from now on and accept only packets signed with ``key``.
+
+        Args:
+            key: The 32-byte secret key.
+            timestamp: The first signing timestamp (10 us ticks since 2015-01-01 UTC); it must
+                be past every timestamp this companion signed with before.
+            link_id: Our link id in the signature (0-255).
+        """
+        if len(key) != 32:
+            raise ValueError("a MAVLink signing key has 32 bytes")
+        if not 0 <= link_id <= 255 or not 0 <= timestamp < 1 << 48:
+            raise ValueError("link_id must be 0-255 and timestamp within 48 bits")
+        signing = self._mav.signing
+        signing.secret_key = bytes(key)
+        signing.link_id = link_id
+        signing.timestamp = timestamp
+        signing.sign_outgoing = True
+        signing.allow_unsigned_callback = None  # nothing unsigned is accepted
+
+    @property
+    def signing(self) -> bool:
+        """True once `setup_signing` was called."""
+        return self._mav.signing.secret_key is not None
+
+    @property
+    def signing_timestamp(self) -> int:
+        """The timestamp the next signed packet will carry (0 without signing)."""
+        return int(self._mav.signing.timestamp) if self.signing else 0
+
+    def advance_signing_timestamp(self, timestamp: int) -> None:
+        """Never sign below ``timestamp`` from now on (it only moves forward)."""
+        signing = self._mav.signing
+        signing.timestamp = max(int(signing.timestamp), int(timestamp))
+
     # -- decoding ------------------------------------------------------------------------------
 
-    def receive_data(self, data: bytes) -> list[Event]:
-        """Parse ``data`` (any chunking) and return the events it completes, in order."""
+    def receive_data(self, data: bytes, *, datagram: bool = False) -> list[Event]:
+        """Parse ``data`` and return the events it completes, in order.
+
+        Args:
+            data: Received bytes; on a stream (TCP, serial) any chunking.
+            datagram: ``data`` is one whole datagram: a message it leaves unfinished is bad
+                data, never completed by the next datagram (a corrupted length byte would
+                otherwise swallow the next, good, datagram).
+        """
+        stats = self.stats
+        bad_before = stats.bad_data
         try:
             msgs = self._mav.parse_buffer(data)
         except Exception as exc:
-            self.stats.bad_data += 1
-            self.stats.last_error = f"parser error: {exc}"
+            stats.bad_data += 1
+            stats.last_error = f"parser error: {exc}"
             self._reset_parser()
-            return []
-        if not msgs:
-            return []
+            msgs = None
         events: list[Event] = []
-        for msg in msgs:
-            ev = self._convert(msg)
-            if ev is not None:
-                events.append(ev)
+        if msgs:
+            for msg in msgs:
+                ev = self._convert(msg)
+                if ev is not None:
+                    events.append(ev)
+        if datagram and self._mav.buf_len() > 0:
+            stats.bad_data += 1
+            stats.last_error = "datagram ends inside a message"
+            self._reset_parser()
+        if stats.bad_data != bad_before:
+            stats.bad_chunks += 1
+            if self._signature_rejected:
+                # Every rejected packet is one BAD_DATA; the signed ones also failed the check.
+                mav = self._mav
+                stats.bad_signature = mav.bad_signatures
+                stats.replayed = mav.replays
+                stats.unsigned = self._signature_rejected - mav.bad_signatures - mav.replays
         return events
 
     def _reset_parser(self) -> None:
@@ -143,24 +258,27 @@ class MavlinkCodec:
     def _convert(self, msg: Any) -> Event | None:
         msg_type = msg.get_type()
         if msg_type == "BAD_DATA":
+            reason = str(getattr(msg, "reason", "bad data"))
             self.stats.bad_data += 1
-            self.stats.last_error = str(getattr(msg, "reason", "bad data"))
+            self.stats.last_error = reason
+            if reason == _SIGNATURE_REJECTED:
+                self._signature_rejected += 1
             return None
         self.stats.messages += 1
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         ev: Event | None
         if msg_type == "LOCAL_POSITION_NED":
-            values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-            if not _finite(*values):
-                self._reject("LOCAL_POSITION_NED with a non-finite field")
+            pos, vel = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
+            problem = position_problem(pos, vel)
+            if problem is not None:
+                self._reject(f"LOCAL_POSITION_NED with {problem}")
                 return None
-            ev = LocalPosition(
-                sysid, compid, msg.time_boot_ms / 1000.0, vec3(*values[:3]), vec3(*values[3:])
-            )
+            ev = LocalPosition(sysid, compid, msg.time_boot_ms / 1000.0, vec3(*pos), vec3(*vel))
         elif msg_type == "ATTITUDE":
             roll, pitch, yaw, yaw_rate = msg.roll, msg.pitch, msg.yaw, msg.yawspeed
-            if not _finite(roll, pitch, yaw, yaw_rate):
-                self._reject("ATTITUDE with a non-finite field")
+            problem = attitude_problem(roll, pitch, yaw, yaw_rate)
+            if problem is not None:
+                self._reject(f"ATTITUDE with {problem}")
                 return None
             ev = Attitude(sysid, compid, msg.time_boot_ms / 1000.0, roll, pitch, yaw, yaw_rate)
         elif msg_type == "HEARTBEAT":

@@ -6,6 +6,7 @@ pymavlink.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from companion.types import FloatArray
@@ -35,6 +36,19 @@ MAV_LANDED_STATE_IN_AIR = 2
 
 MAV_RESULT_ACCEPTED = 0
 
+# Physical bounds of a pose we believe (a multirotor's local frame, not a rocket's): anything
+# beyond is a corrupt or hostile message, rejected by the codec and again by the estimate.
+MAX_POSITION_M = 100_000.0
+"""Largest believable distance from the local origin (100 km), per axis."""
+MAX_SPEED_M_S = 100.0
+"""Largest believable speed (norm of the NED velocity)."""
+MAX_ANGLE_RAD = 4.0 * math.pi
+"""Largest believable |roll|, |pitch|, |yaw| (MAVLink says [-pi, pi]; wrapped values pass)."""
+MAX_RATE_RAD_S = 100.0
+"""Largest believable body rate."""
+REBOOT_STEP_S = 1.0
+"""A pose stamp going back by more than this is an autopilot reboot, not a reordered sample."""
+
 MSG_ID_HEARTBEAT = 0
 MSG_ID_ATTITUDE = 30
 MSG_ID_LOCAL_POSITION_NED = 32
@@ -49,6 +63,32 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
+
+
+def position_problem(
+    pos: tuple[float, float, float], vel: tuple[float, float, float]
+) -> str | None:
+    """Why a local position (m) and velocity (m/s) cannot be believed, or None if they can."""
+    x, y, z = pos
+    vx, vy, vz = vel
+    if not all(map(math.isfinite, (x, y, z, vx, vy, vz))):
+        return "a non-finite field"
+    if max(abs(x), abs(y), abs(z)) > MAX_POSITION_M:
+        return f"a position beyond {MAX_POSITION_M / 1000:g} km"
+    if vx * vx + vy * vy + vz * vz > MAX_SPEED_M_S * MAX_SPEED_M_S:
+        return f"a speed above {MAX_SPEED_M_S:g} m/s"
+    return None
+
+
+def attitude_problem(roll: float, pitch: float, yaw: float, yaw_rate: float) -> str | None:
+    """Why an attitude cannot be believed, or None if it can."""
+    if not all(map(math.isfinite, (roll, pitch, yaw, yaw_rate))):
+        return "a non-finite field"
+    if max(abs(roll), abs(pitch), abs(yaw)) > MAX_ANGLE_RAD:
+        return "an angle beyond 4 pi"
+    if abs(yaw_rate) > MAX_RATE_RAD_S:
+        return f"a yaw rate above {MAX_RATE_RAD_S:g} rad/s"
+    return None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -165,3 +165,136 @@ def test_sequence_numbers_increase_per_sent_message() -> None:
     codec = MavlinkCodec()
     seqs = [parse_one(codec.encode_heartbeat(3)).get_seq() for _ in range(3)]
     assert seqs == [0, 1, 2]
+
+
+def test_physically_impossible_poses_are_rejected_with_the_reason() -> None:
+    mav, sink = vehicle()
+    codec = MavlinkCodec()
+    data = packed(mav, sink, mav.local_position_ned_encode(1, 1e38, 0, 0, 0, 0, 0))
+    assert codec.receive_data(data) == []
+    assert "beyond 100 km" in codec.stats.last_error
+    data = packed(mav, sink, mav.local_position_ned_encode(2, 0, 0, 0, 0, 101.0, 0))
+    assert codec.receive_data(data) == []
+    assert "speed above 100 m/s" in codec.stats.last_error
+    data = packed(mav, sink, mav.attitude_encode(3, 0, 0, 1e6, 0, 0, 0))
+    assert codec.receive_data(data) == []
+    assert codec.stats.rejected == 3
+    ok = packed(mav, sink, mav.local_position_ned_encode(4, 99_999.0, 0, -50, 60, 0, 0))
+    assert len(codec.receive_data(ok)) == 1
+
+
+def test_a_datagram_that_ends_inside_a_message_cannot_swallow_the_next_one() -> None:
+    mav, sink = vehicle()
+    first = bytearray(packed(mav, sink, mav.heartbeat_encode(2, 3, 0, 4, 4)))
+    first[1] = 200  # length byte: the parser would wait for 200 payload bytes
+    second = packed(mav, sink, mav.heartbeat_encode(2, 3, 0, 5, 4))
+    stream = MavlinkCodec()
+    assert stream.receive_data(bytes(first)) == [] and stream.receive_data(second) == []
+    datagrams = MavlinkCodec()
+    assert datagrams.receive_data(bytes(first), datagram=True) == []
+    events = datagrams.receive_data(second, datagram=True)
+    assert len(events) == 1 and isinstance(events[0], ev.Heartbeat)
+    assert datagrams.stats.bad_chunks == 1
+
+
+KEY = bytes(range(32))
+WRONG = bytes(range(1, 33))
+T0 = 400_000_000_000  # a signing timestamp (10 us ticks since 2015)
+
+
+def signed_vehicle(key: bytes | None, timestamp: int = T0) -> tuple[mavlink2.MAVLink, _Sink]:
+    mav, sink = vehicle()
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = 0
+        mav.signing.timestamp = timestamp
+    return mav, sink
+
+
+def signed_codec() -> MavlinkCodec:
+    codec = MavlinkCodec()
+    codec.setup_signing(KEY, T0, link_id=3)
+    return codec
+
+
+def test_signing_accepts_only_packets_signed_with_our_key_and_counts_each_kind() -> None:
+    codec = signed_codec()
+    good_mav, good_sink = signed_vehicle(KEY)
+    assert (
+        len(
+            codec.receive_data(
+                packed(good_mav, good_sink, good_mav.heartbeat_encode(2, 3, 0, 4, 4))
+            )
+        )
+        == 1
+    )
+    unsigned_mav, unsigned_sink = signed_vehicle(None)
+    wrong_mav, wrong_sink = signed_vehicle(WRONG)
+    for _ in range(3):
+        assert (
+            codec.receive_data(
+                packed(unsigned_mav, unsigned_sink, unsigned_mav.heartbeat_encode(2, 3, 0, 4, 4))
+            )
+            == []
+        )
+    for _ in range(2):
+        assert (
+            codec.receive_data(
+                packed(wrong_mav, wrong_sink, wrong_mav.heartbeat_encode(2, 3, 0, 4, 4))
+            )
+            == []
+        )
+    replay = packed(good_mav, good_sink, good_mav.heartbeat_encode(2, 3, 0, 4, 4))
+    assert len(codec.receive_data(replay)) == 1
+    assert codec.receive_data(replay) == []  # the same signed packet again
+    s = codec.stats
+    assert (s.unsigned, s.bad_signature, s.replayed) == (3, 2, 1)
+    assert s.bad_data == 6 and s.events == 2
+
+
+def test_what_we_send_is_signed_with_our_key_and_a_growing_timestamp() -> None:
+    codec = signed_codec()
+    peer = mavlink2.MAVLink(None)
+    peer.signing.secret_key = KEY
+    stamps = []
+    for _ in range(3):
+        msg = peer.parse_buffer(codec.encode_heartbeat(ev.MAV_STATE_ACTIVE))
+        assert msg is not None and msg[0].get_type() == "HEARTBEAT" and msg[0]._signed
+        stamps.append(peer.signing.stream_timestamps[(3, 1, 191)])
+    assert stamps[0] >= T0 and stamps == sorted(stamps) and len(set(stamps)) == 3
+    stranger = mavlink2.MAVLink(None)
+    stranger.signing.secret_key = WRONG
+    stranger.robust_parsing = True
+    bad = stranger.parse_buffer(codec.encode_heartbeat(ev.MAV_STATE_ACTIVE))
+    assert bad is not None and bad[0].get_type() == "BAD_DATA"
+
+
+def test_a_forged_far_future_packet_does_not_block_the_vehicle_stream() -> None:
+    # pymavlink's own check would record the forged timestamp before comparing the signature,
+    # and every genuine packet after it would look like a replay.
+    codec = signed_codec()
+    forger, forger_sink = signed_vehicle(WRONG, timestamp=(1 << 48) - 10)
+    assert (
+        codec.receive_data(packed(forger, forger_sink, forger.heartbeat_encode(2, 3, 0, 4, 4)))
+        == []
+    )
+    good_mav, good_sink = signed_vehicle(KEY)
+    events = codec.receive_data(
+        packed(good_mav, good_sink, good_mav.heartbeat_encode(2, 3, 0, 4, 4))
+    )
+    assert len(events) == 1 and codec.stats.bad_signature == 1 and codec.stats.replayed == 0
+
+
+def test_a_new_stream_more_than_a_minute_behind_us_is_a_replay() -> None:
+    codec = signed_codec()
+    old_mav, old_sink = signed_vehicle(KEY, timestamp=T0 - 61 * 100_000)
+    assert (
+        codec.receive_data(packed(old_mav, old_sink, old_mav.heartbeat_encode(2, 3, 0, 4, 4))) == []
+    )
+    assert codec.stats.replayed == 1
+    recent, recent_sink = signed_vehicle(KEY, timestamp=T0 - 59 * 100_000)
+    assert (
+        len(codec.receive_data(packed(recent, recent_sink, recent.heartbeat_encode(2, 3, 0, 4, 4))))
+        == 1
+    )
