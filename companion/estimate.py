@@ -2,18 +2,27 @@
 
 ``fold(estimate, event, rx_s)`` returns a new `Estimate`; it never does I/O and never reads a
 clock: ``rx_s`` is the monotonic receive time the transport stamped. Only events from the
-vehicle's autopilot (the first heartbeat with ``autopilot != INVALID`` picks it) change the
-estimate, so a GCS or another companion on the same link cannot move our pose.
+vehicle's autopilot (the first heartbeat with ``autopilot != INVALID``, of the pinned system id
+if there is one, picks it) change the estimate, so a GCS, another companion or a second
+autopilot on the same link cannot move our pose or change the mode we believe.
+
+A pose sample counts only if it is new on the vehicle's own clock: per message type
+(LOCAL_POSITION_NED, ATTITUDE) its ``time_boot`` must be later than the last one taken, so a
+duplicated, reordered or replayed sample never refreshes the pose's age. A stamp going back by
+more than `REBOOT_STEP_S` is an autopilot reboot: the pose and the origin are forgotten (a fresh
+detection; the stale pose trips the failsafe) and the new clock is followed from its next
+sample. `fold_checked` says why a sample was dropped, so the caller can count it.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 from companion.mavlink.events import (
     MAV_LANDED_STATE_IN_AIR,
     MAV_LANDED_STATE_ON_GROUND,
+    REBOOT_STEP_S,
     Attitude,
     CommandAck,
     Event,
@@ -22,10 +31,23 @@ from companion.mavlink.events import (
     Heartbeat,
     LocalPosition,
     StatusText,
+    attitude_problem,
+    position_problem,
 )
 from companion.types import FloatArray, VehicleState
 
 NEVER = -math.inf
+
+Drop = Literal["undetected", "foreign", "duplicate", "reordered", "reboot", "out_of_bounds"]
+"""Why `fold_checked` did not take an event.
+
+``undetected``: a message other than a heartbeat before any vehicle was detected;
+``foreign``: not from the vehicle (another system or component, a GCS heartbeat, an autopilot
+other than the pinned one); ``duplicate``: a pose sample with the same vehicle time
+as the last one taken; ``reordered``: an older one (late, replayed); ``reboot``: older by more
+than `REBOOT_STEP_S` (the pose was reset); ``out_of_bounds``: non-finite or physically
+impossible values.
+"""
 
 
 class Estimate(NamedTuple):
@@ -56,6 +78,10 @@ class Estimate(NamedTuple):
         last_text: Last STATUSTEXT from the vehicle.
         mode_changes: Number of heartbeats whose custom_mode differed from the previous one.
         attitude_time_boot_s: Vehicle boot time stamp of the last ATTITUDE.
+        reboots: Autopilot reboots seen (a pose stamp went back by more than a second).
+
+    After a reboot ``pose_time_boot_s`` / ``attitude_time_boot_s`` hold the new clock's first
+    stamp while the pose itself is unknown (``pose_rx_s`` / ``attitude_rx_s`` are `NEVER`).
     """
 
     system_id: int = 0
@@ -79,6 +105,7 @@ class Estimate(NamedTuple):
     last_text: str = ""
     mode_changes: int = 0
     attitude_time_boot_s: float = math.nan
+    reboots: int = 0
 
     @property
     def detected(self) -> bool:
@@ -142,12 +169,53 @@ def _from_vehicle(est: Estimate, system_id: int, component_id: int) -> bool:
     return est.detected and system_id == est.system_id and component_id == est.component_id
 
 
-def fold(est: Estimate, event: Event, rx_s: float) -> Estimate:
-    """Return the estimate after ``event`` received at monotonic time ``rx_s``."""
+def _order(last_s: float, t_s: float) -> Drop | None:
+    """How a pose stamp ``t_s`` relates to the last one taken (None: it is newer)."""
+    if not t_s < last_s:  # also: no stamp taken yet (nan)
+        return None if t_s != last_s else "duplicate"
+    return "reboot" if last_s - t_s > REBOOT_STEP_S else "reordered"
+
+
+def _rebooted(est: Estimate, pose_t_s: float, attitude_t_s: float) -> Estimate:
+    """The estimate after an autopilot reboot: the same vehicle, nothing known of its pose."""
+    return est._replace(
+        pos_ned_m=None,
+        vel_ned_m_s=None,
+        pose_rx_s=NEVER,
+        pose_time_boot_s=pose_t_s,
+        yaw_rad=math.nan,
+        attitude_rx_s=NEVER,
+        attitude_time_boot_s=attitude_t_s,
+        landed_state=0,
+        origin_lat_deg=math.nan,
+        origin_lon_deg=math.nan,
+        origin_alt_amsl_m=math.nan,
+        reboots=est.reboots + 1,
+    )
+
+
+def fold(est: Estimate, event: Event, rx_s: float, pinned_system_id: int | None = None) -> Estimate:
+    """Return the estimate after ``event`` received at monotonic time ``rx_s``.
+
+    Args:
+        est: The estimate so far.
+        event: A decoded message.
+        rx_s: Its monotonic receive time.
+        pinned_system_id: Detect only an autopilot with this system id (None: the first).
+    """
+    return fold_checked(est, event, rx_s, pinned_system_id)[0]
+
+
+def fold_checked(
+    est: Estimate, event: Event, rx_s: float, pinned_system_id: int | None = None
+) -> tuple[Estimate, Drop | None]:
+    """`fold`, also returning why ``event`` was not taken (None if it was)."""
     if isinstance(event, Heartbeat):
         if not est.detected:
-            if not event.is_autopilot:
-                return est  # a GCS or another companion spoke first
+            if not event.is_autopilot or (
+                pinned_system_id is not None and event.system_id != pinned_system_id
+            ):
+                return est, "foreign"  # a GCS or another companion spoke first
             est = est._replace(
                 system_id=event.system_id,
                 component_id=event.component_id,
@@ -155,7 +223,7 @@ def fold(est: Estimate, event: Event, rx_s: float) -> Estimate:
                 custom_mode=event.custom_mode,
             )
         elif not _from_vehicle(est, event.system_id, event.component_id):
-            return est
+            return est, "foreign"
         changed = event.custom_mode != est.custom_mode
         return est._replace(
             heartbeat_rx_s=rx_s,
@@ -163,34 +231,48 @@ def fold(est: Estimate, event: Event, rx_s: float) -> Estimate:
             base_mode=event.base_mode,
             armed=event.armed,
             mode_changes=est.mode_changes + int(changed),
-        )
+        ), None
     if not _from_vehicle(est, event.system_id, event.component_id):
-        return est
+        return est, "foreign" if est.detected else "undetected"
     if isinstance(event, LocalPosition):
         pos, vel = event.pos_ned_m, event.vel_ned_m_s
-        if not all(map(math.isfinite, (*pos.tolist(), *vel.tolist()))):
-            return est  # the codec already drops these; never let NaN in
+        # The codec already drops these; never let NaN or 1e38 m in whoever made the event.
+        if position_problem(tuple(pos.tolist()), tuple(vel.tolist())) is not None:
+            return est, "out_of_bounds"
+        order = _order(est.pose_time_boot_s, event.time_boot_s)
+        if order == "reboot":
+            return _rebooted(est, event.time_boot_s, math.nan), order
+        if order is not None:
+            return est, order
         return est._replace(
             pos_ned_m=pos, vel_ned_m_s=vel, pose_rx_s=rx_s, pose_time_boot_s=event.time_boot_s
-        )
+        ), None
     if isinstance(event, Attitude):
-        if not math.isfinite(event.yaw_rad):
-            return est
+        if (
+            attitude_problem(event.roll_rad, event.pitch_rad, event.yaw_rad, event.yaw_rate_rad_s)
+            is not None
+        ):
+            return est, "out_of_bounds"
+        order = _order(est.attitude_time_boot_s, event.time_boot_s)
+        if order == "reboot":
+            return _rebooted(est, math.nan, event.time_boot_s), order
+        if order is not None:
+            return est, order
         return est._replace(
             yaw_rad=event.yaw_rad, attitude_rx_s=rx_s, attitude_time_boot_s=event.time_boot_s
-        )
+        ), None
     if isinstance(event, ExtendedSysState):
-        return est._replace(landed_state=event.landed_state)
+        return est._replace(landed_state=event.landed_state), None
     if isinstance(event, GlobalOrigin):
         if est.has_origin and event.is_home:
-            return est  # GPS_GLOBAL_ORIGIN is the local frame's origin; home only as fallback
+            return est, None  # GPS_GLOBAL_ORIGIN is the local frame's origin; home only as fallback
         return est._replace(
             origin_lat_deg=event.lat_deg,
             origin_lon_deg=event.lon_deg,
             origin_alt_amsl_m=event.alt_amsl_m,
-        )
+        ), None
     if isinstance(event, CommandAck):
-        return est._replace(last_ack=(event.command, event.result))
+        return est._replace(last_ack=(event.command, event.result)), None
     if isinstance(event, StatusText):
-        return est._replace(last_text=event.text)
-    return est
+        return est._replace(last_text=event.text), None
+    return est, None

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
-from companion.estimate import Estimate, fold
+from companion.estimate import Estimate, fold, fold_checked
 from companion.mavlink import events as ev
 from companion.types import vec3
 
@@ -93,3 +94,105 @@ def test_global_origin_wins_over_home() -> None:
     est = fold(est, ev.GlobalOrigin(1, 1, 10.0, 10.0, 0.0, is_home=True), 0.2)
     assert est.has_origin and est.origin_lat_deg == 47.0
     np.testing.assert_equal(est.origin_alt_amsl_m, 400.0)
+
+
+# -- pose integrity: the vehicle's clock must move forward ------------------------------------
+
+
+def pose_at(
+    t_s: float, x: float = 1.0, vel: tuple[float, float, float] = (0.1, 0.0, 0.0)
+) -> ev.LocalPosition:
+    return ev.LocalPosition(1, 1, t_s, vec3(x, 2.0, -3.0), vec3(*vel))
+
+
+def att_at(t_s: float, yaw: float = 0.5) -> ev.Attitude:
+    return ev.Attitude(1, 1, t_s, 0.0, 0.0, yaw, 0.0)
+
+
+def flying() -> Estimate:
+    est = fold(Estimate(), hb(), 0.0)
+    est = fold(est, pose_at(100.0), 1.0)
+    return fold(est, att_at(100.0), 1.0)
+
+
+def test_a_duplicated_pose_is_dropped_and_does_not_refresh_the_age() -> None:
+    est = flying()
+    again, drop = fold_checked(est, pose_at(100.0, x=5.0), 1.5)
+    assert drop == "duplicate" and again is est
+    assert est.pose_age_s(1.6) == pytest.approx(0.6)
+
+
+def test_a_late_or_replayed_pose_within_a_second_is_dropped_as_reordered() -> None:
+    est = fold(flying(), pose_at(100.5), 1.5)
+    for t_s in (100.49, 100.0, 99.6):
+        after, drop = fold_checked(est, pose_at(t_s, x=-7.0), 2.0)
+        assert drop == "reordered" and after is est
+    after, drop = fold_checked(est, att_at(99.9), 2.0)  # per message type: attitude too
+    assert drop == "reordered" and after is est
+
+
+def test_an_eight_second_old_replay_is_a_reboot_that_forgets_the_pose() -> None:
+    est = fold(flying(), ev.GlobalOrigin(1, 1, 47.0, 8.0, 400.0, False), 1.0)
+    assert est.has_origin
+    after, drop = fold_checked(est, pose_at(92.0, x=-50.0), 2.0)
+    assert drop == "reboot"
+    # The replayed sample itself never enters; the pose is unknown (stale) until a new one.
+    assert after.pos_ned_m is None and not after.has_pose and after.vehicle_state() is None
+    assert math.isinf(after.pose_age_s(2.0)) and not after.has_origin
+    assert after.reboots == 1 and after.detected and after.system_id == 1
+    assert after.heartbeat_rx_s == est.heartbeat_rx_s  # the link itself is alive
+    # The new clock is followed from its next sample on, both message types.
+    after = fold(fold(after, pose_at(92.02, x=3.0), 2.02), att_at(92.02), 2.02)
+    assert after.has_pose and after.pos_ned_m is not None and after.pos_ned_m[0] == 3.0
+
+
+def test_a_real_reboot_restarts_the_pose_from_the_new_boot_clock() -> None:
+    est = flying()
+    after, drop = fold_checked(est, att_at(0.8), 3.0)
+    assert drop == "reboot" and not after.has_pose
+    after = fold(after, att_at(0.82), 3.02)
+    after = fold(after, pose_at(0.82, x=0.0), 3.02)
+    assert after.has_pose and after.pose_time_boot_s == 0.82 and after.reboots == 1
+
+
+@pytest.mark.parametrize(
+    ("pos_x", "vel"),
+    [
+        (1e38, (0.0, 0.0, 0.0)),
+        (100_001.0, (0.0, 0.0, 0.0)),
+        (math.inf, (0.0, 0.0, 0.0)),
+        (1.0, (80.0, 80.0, 0.0)),  # 113 m/s
+        (1.0, (0.0, 0.0, math.nan)),
+    ],
+)
+def test_physically_impossible_poses_never_enter_the_estimate(
+    pos_x: float, vel: tuple[float, float, float]
+) -> None:
+    est = flying()
+    after, drop = fold_checked(est, pose_at(101.0, x=pos_x, vel=vel), 2.0)
+    assert drop == "out_of_bounds" and after is est
+
+
+def test_attitude_with_impossible_values_is_dropped() -> None:
+    est = flying()
+    for bad in (
+        ev.Attitude(1, 1, 101.0, 0.0, 0.0, 1e9, 0.0),
+        ev.Attitude(1, 1, 101.0, 0.0, 0.0, 0.1, 500.0),
+        ev.Attitude(1, 1, 101.0, math.inf, 0.0, 0.1, 0.0),
+    ):
+        assert fold_checked(est, bad, 2.0) == (est, "out_of_bounds")
+
+
+def test_a_pinned_system_id_ignores_every_other_autopilot() -> None:
+    est, drop = fold_checked(Estimate(), hb(sysid=1), 0.0, pinned_system_id=7)
+    assert drop == "foreign" and not est.detected
+    est, drop = fold_checked(est, hb(sysid=7, mode=3), 0.1, pinned_system_id=7)
+    assert drop is None and est.system_id == 7 and est.custom_mode == 3
+
+
+def test_after_detection_another_autopilot_cannot_change_the_believed_mode() -> None:
+    est = fold(Estimate(), hb(sysid=1, mode=0x60000), 0.0)
+    for intruder in (hb(sysid=2, mode=0x30000), hb(sysid=1, compid=2, mode=0x30000)):
+        after, drop = fold_checked(est, intruder, 0.5)
+        assert drop == "foreign" and after is est
+    assert fold_checked(est, pose(sysid=2), 0.5)[1] == "foreign"
