@@ -19,12 +19,18 @@ obstacle (``t_s, id, n_m, e_m, d_m, r_m, h_m2``), which pandas pivots and `read_
 
 `read_trace` turns a log back into the `companion.trace.Trace` that `companion.plots` draws, so
 ``companion plot LOG`` and ``companion sim --out`` share their figures.
+
+A log that cannot be written (disk full, card pulled) degrades: the error is logged once, the
+file is closed, and every later row is dropped and counted (`FlightLog.failed`,
+`FlightLog.rows_lost`). The flight matters more than its log: nothing here raises mid-flight.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import logging
 import math
 import re
 from collections.abc import Sequence
@@ -36,6 +42,8 @@ import numpy as np
 from companion.errors import CompanionError
 from companion.trace import Trace
 from companion.types import FloatArray, Obstacles, VelocityCommand
+
+logger = logging.getLogger(__name__)
 
 _OBS_FIELDS = ("n_m", "e_m", "d_m", "r_m", "h_m2")
 _BASE = (
@@ -121,6 +129,9 @@ class FlightLog:
         self._last_flush_t = -math.inf
         self._pending: list[TickRecord] = []
         self.rows = 0
+        self.rows_lost = 0
+        self.failed: str | None = None
+        """Why the log stopped writing (None while it works)."""
 
     def _write_sidecar(self, t_s: float, rows: list[tuple[str, list[float], float, float]]) -> None:
         """Append long-format rows for obstacles that have no fixed columns."""
@@ -142,17 +153,40 @@ class FlightLog:
         daemon's are all made fresh each tick).
         """
         if self._file is None:
+            if self.failed is not None:
+                self.rows_lost += 1
             return
         self._pending.append(rec)
         self.rows += 1
         flush = rec.t_s - self._last_flush_t >= 1.0
-        if flush or len(self._pending) >= BATCH_ROWS:
-            self._drain()
-        if flush:
-            self._file.flush()
-            if self._side is not None:
-                self._side.flush()
-            self._last_flush_t = rec.t_s
+        try:
+            if flush or len(self._pending) >= BATCH_ROWS:
+                self._drain()
+            if flush:
+                self._file.flush()
+                if self._side is not None:
+                    self._side.flush()
+                self._last_flush_t = rec.t_s
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """Stop writing for good (said once): a full disk must not take the flight down."""
+        self.failed = exc.strerror or str(exc)
+        lost = len(self._pending)
+        self.rows -= lost
+        self.rows_lost += lost
+        self._pending = []
+        logger.error(
+            "flight log %s: %s; it stops here (%d rows written), the flight goes on",
+            self.path, self.failed, self.rows,
+        )  # fmt: skip
+        for fh in (self._file, self._side):
+            if fh is not None:
+                with contextlib.suppress(OSError, ValueError):
+                    fh.close()
+        self._file = None
+        self._side = None
 
     def _drain(self) -> None:
         """Format and write every pending row."""
@@ -212,15 +246,18 @@ class FlightLog:
         return line + "\n"
 
     def close(self) -> None:
-        """Write the pending rows, flush and close (idempotent)."""
-        if self._file is not None:
-            self._drain()
-            self._file.flush()
-            self._file.close()
-            self._file = None
-        if self._side is not None:
-            self._side.close()
-            self._side = None
+        """Write the pending rows, flush and close (idempotent; a failing disk is logged)."""
+        try:
+            if self._file is not None:
+                self._drain()
+                self._file.flush()
+                self._file.close()
+                self._file = None
+            if self._side is not None:
+                self._side.close()
+                self._side = None
+        except OSError as exc:
+            self._fail(exc)
 
 
 def sidecar_path(path: str | Path) -> Path:

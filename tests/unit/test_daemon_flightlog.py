@@ -128,3 +128,23 @@ def test_rows_reach_the_file_at_each_flush_and_all_of_them_on_close(tmp_path: Pa
         rows = list(csv.DictReader(fh))
     assert [float(r["t_s"]) for r in rows] == pytest.approx([0.02 * k for k in range(60)])
     assert [float(r["pos_n_m"]) for r in rows] == pytest.approx([0.02 * k for k in range(60)])
+
+
+def test_a_full_disk_stops_the_log_once_and_never_raises(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    log = FlightLog(tmp_path / "f.csv", ("ball", "pole"))
+    for k in range(40):
+        log.write(record(0.02 * k, (0.0, 0.0, -2.0)))
+    written = log.rows
+    # The disk fills up: /dev/full fails every write with ENOSPC, as a full card does.
+    log._file = Path("/dev/full").open("w", encoding="utf-8")  # noqa: SIM115 - replaces the file
+    with caplog.at_level("ERROR", logger="companion.flightlog"):
+        for k in range(40, 200):
+            log.write(record(0.02 * k, (0.0, 0.0, -2.0)))
+        log.close()
+    assert log.failed is not None and "space" in log.failed.lower()
+    assert [r.levelname for r in caplog.records] == ["ERROR"]  # said once
+    assert written <= log.rows < 200 and log.rows + log.rows_lost == 200
+    assert len(log_rows := (tmp_path / "f.csv").read_text().splitlines()) >= 1
+    assert all(line.count(",") == log_rows[0].count(",") for line in log_rows[1:])
