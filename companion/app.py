@@ -12,6 +12,11 @@ Obstacles come from the mission's ``obstacles_from``: the scripted ones, live tr
 both. With tracks the tick also publishes our own state and a telemetry summary (rate-limited,
 non-blocking, errors counted and logged, never raised) and logs the track counters every
 ``_TRACK_LOG_PERIOD_S``.
+
+Side work never stops the loop: the flight log, the status callback and the track chores run
+after the setpoint went out, and an error in one of them is counted (`DaemonReport.side_errors`)
+and logged at most once per 5 s per kind; the flight log itself stops writing on a full disk and
+says so once.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -56,7 +62,7 @@ from companion.daemon.obstacles import (
     UnavailableSource,
 )
 from companion.daemon.vehicle import VehicleLink
-from companion.errors import CompanionError, LinkError
+from companion.errors import CompanionError, ConfigError, LinkError
 from companion.estimate import Estimate
 from companion.flightlog import FlightLog, TickRecord
 from companion.geodesy import GeoOrigin, frame_of_autopilot
@@ -67,6 +73,13 @@ from companion.loop import (
     PhaseLock,
     PhaseLockParams,
     TickTiming,
+)
+from companion.mavlink.link import Backoff
+from companion.mavlink.signing import (
+    SigningError,
+    SigningSetup,
+    default_timestamp_path,
+    load_key,
 )
 from companion.mavlink.vehicle import MavlinkVehicle
 from companion.ratelimit import RateLimitedLogger
@@ -85,6 +98,13 @@ logger = logging.getLogger(__name__)
 
 _TRACK_LOG_PERIOD_S = 10.0
 """How often the track counters are logged at INFO while tracks are used."""
+_LINK_LOG_PERIOD_S = 10.0
+"""How often the MAVLink counters are logged at INFO, when something was dropped since."""
+_LINK_DROPS = (
+    "bad_data", "rejected", "foreign", "duplicate", "reordered", "out_of_bounds", "reboots",
+    "unsigned", "bad_signature", "replayed", "disconnects",
+)  # fmt: skip
+"""The counters whose change is worth a log line."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,8 +147,14 @@ class DaemonReport:
     stop_action_sent: bool = False
     log_rows: int = 0
     log_path: str | None = None
+    log_error: str | None = None
+    """Why the flight log stopped writing mid-flight (None: it did not)."""
     tracks: dict[str, Any] | None = None
     """Final track-layer counters (`Daemon.track_counters`), None without tracks."""
+    link: dict[str, int] = field(default_factory=dict)
+    """Final MAVLink counters (`VehicleLink.counters`)."""
+    side_errors: dict[str, int] = field(default_factory=dict)
+    """Errors of the tick's side work (flight log, status, tracks) by kind: counted, not fatal."""
 
 
 def _fence(mission: Mission) -> Geofence | None:
@@ -171,19 +197,52 @@ def mission_obstacles(mission: Mission) -> list[ScriptedObstacle]:
     return [ScriptedObstacle(o.id, o.radius_m + radius, o.motion.build()) for o in configs]
 
 
+def mission_signing(mission: Mission) -> SigningSetup | None:
+    """The signing key and timestamp file of ``connection.signing`` (None: signing off).
+
+    Relative paths are relative to the mission file.
+
+    Raises:
+        ConfigError: the key file is unreadable, not private, or not a key (the field's path).
+    """
+    sc = mission.config.connection.signing
+    if sc is None:
+        return None
+    base = Path(mission.path).parent
+    key_path = Path(sc.key_file) if Path(sc.key_file).is_absolute() else base / sc.key_file
+    try:
+        key = load_key(key_path)
+    except SigningError as exc:
+        raise ConfigError(mission.path, [("connection.signing.key_file", str(exc))]) from exc
+    if sc.timestamp_file is None:
+        ts_path = default_timestamp_path(key_path)
+    else:
+        ts = Path(sc.timestamp_file)
+        ts_path = ts if ts.is_absolute() else base / ts
+    return SigningSetup(key, ts_path, sc.link_id)
+
+
 def mavlink_vehicle(
     mission: Mission, clock: Callable[[], float] = time.monotonic
 ) -> MavlinkVehicle:
-    """The pymavlink `VehicleLink` a mission describes."""
+    """The pymavlink `VehicleLink` a mission describes.
+
+    Raises:
+        ConfigError: the signing key cannot be used.
+    """
     cfg = mission.config
+    conn = cfg.connection
     return MavlinkVehicle(
-        cfg.connection.link_url(),
+        conn.link_url(),
         expected=None if cfg.autopilot == "auto" else cfg.autopilot,
-        system_id=cfg.connection.system_id,
+        system_id=conn.system_id,
         pose_rate_hz=cfg.control.pose_rate_hz,
         # Geodetic goals need the origin, and so do wgs84 tracks without a configured one.
         want_origin=any(g.geodetic for g in mission.goals)
         or (cfg.obstacles_from != "scripted" and cfg.tracks.geo_origin is None),
+        vehicle_system_id=conn.vehicle_system_id,
+        signing=mission_signing(mission),
+        backoff=Backoff(conn.reconnect_initial_s, conn.reconnect_max_s),
         clock=clock,
     )
 
@@ -244,7 +303,6 @@ class Daemon:
             else ScriptedSource(self._scripted, self._scenario_time)
         )
         self.tracks: TrackLayer | None = None
-        self._track_log = RateLimitedLogger(logger, 5.0, clock)
         self._next_track_log_s = -math.inf
         self._silent: tuple[str, ...] = ()
         self._geo_origin_set = cfg.tracks.geo_origin is not None
@@ -282,6 +340,10 @@ class Daemon:
         self._fatal: Exception | None = None
         self._halt = asyncio.Event()
         self._log: FlightLog | None = None
+        self._side_log = RateLimitedLogger(logger, 5.0, clock)
+        self._reboots_seen = 0
+        self._next_link_log_s = -math.inf
+        self._link_logged: dict[str, int] = {}
 
     # -- inputs and controls ---------------------------------------------------------------------
 
@@ -295,7 +357,7 @@ class Daemon:
         if self.mission.config.obstacle_clock == "daemon":
             return now_s - self._start_s - t0
         est = self.vehicle.estimate
-        if not math.isfinite(est.pose_time_boot_s):
+        if not (math.isfinite(est.pose_time_boot_s) and math.isfinite(est.pose_rx_s)):
             return None
         # The vehicle's clock, extrapolated from the last pose to this instant.
         return est.pose_time_boot_s + (now_s - est.pose_rx_s) - t0
@@ -377,6 +439,13 @@ class Daemon:
             )
             return
 
+        rebooted = v.reboots != self._reboots_seen
+        if rebooted:
+            # The autopilot restarted: whatever it said before (origin, pose) is gone, and this
+            # tick must see the pose as stale even if the new clock's first sample is in.
+            self._reboots_seen = v.reboots
+            if any(g.geodetic for g in self.mission.goals):
+                self._goals = None  # re-resolved from the new origin
         est = v.estimate
         # The pose is complete when the later of position and attitude is in; the phase lock
         # aims the next deadlines just after that (it ignores a stamp it has already seen).
@@ -402,8 +471,9 @@ class Daemon:
         obs = Observation(
             now_s=now,
             detected=v.autopilot is not None,
-            heartbeat_fresh=est.heartbeat_age_s(now) <= fs.heartbeat_timeout_s,
-            pose_fresh=vstate is not None and pose_age <= fs.pose_timeout_s,
+            # A lost TCP / serial link is a lost heartbeat now, not after the timeout.
+            heartbeat_fresh=v.connected and est.heartbeat_age_s(now) <= fs.heartbeat_timeout_s,
+            pose_fresh=vstate is not None and pose_age <= fs.pose_timeout_s and not rebooted,
             pose_age_s=pose_age,
             goals_ready=goals is not None,
             guided=v.in_guided_mode(),
@@ -448,6 +518,7 @@ class Daemon:
 
         for action in decision.actions:
             v.execute(action)
+        # Side work from here on: the setpoint is out; nothing below may end the loop.
         if self.tracks is not None:
             self._track_io(now, vstate, obs.pose_fresh, dist, snap)
         # Entering or leaving failsafe / yielded is what an operator must see.
@@ -460,14 +531,44 @@ class Daemon:
         if self.memory.state != before.state:
             self.report.states.append((round(now - self._start_s, 3), self.memory.state.value))
         if self._log is not None:
-            self._write_log(
-                timing=timing, setpoint=decision.setpoint if command is not None else Setpoint.NONE,
-                command=command, output=output, clipped=clipped, snap=snap, goal=goal,
-                pose_age_s=pose_age, sent_s=sent_s,
-            )  # fmt: skip
+            try:
+                self._write_log(
+                    timing=timing,
+                    setpoint=decision.setpoint if command is not None else Setpoint.NONE,
+                    command=command, output=output, clipped=clipped, snap=snap, goal=goal,
+                    pose_age_s=pose_age, sent_s=sent_s,
+                )  # fmt: skip
+            except Exception:
+                self._side_error("flight_log")
         if self._on_status is not None and now - self._last_status_s >= 0.1:
             self._last_status_s = now
-            self._on_status(self.status(now, dist, snap))
+            try:
+                self._on_status(self.status(now, dist, snap))
+            except Exception:
+                self._side_error("status")
+        if now >= self._next_link_log_s:
+            self._next_link_log_s = now + _LINK_LOG_PERIOD_S
+            self._log_link_counters()
+
+    def _side_error(self, kind: str) -> None:
+        """Count and log (at most once per 5 s per kind) an error of the tick's side work."""
+        errors = self.report.side_errors
+        errors[kind] = errors.get(kind, 0) + 1
+        self._side_log.warning_for(
+            kind, "%s failed (%d so far); the flight goes on", kind, errors[kind], exc_info=True
+        )
+
+    def _log_link_counters(self, *, always: bool = False) -> None:
+        """Log the MAVLink counters when a drop counter moved since the last line."""
+        try:
+            c = self.vehicle.counters()
+        except Exception:
+            self._side_error("link_counters")
+            return
+        moved = any(c.get(k, 0) != self._link_logged.get(k, 0) for k in _LINK_DROPS)
+        if moved or always:
+            self._link_logged = c
+            logger.info("mavlink: %s", _format_link(c))
 
     def _track_io(
         self,
@@ -514,7 +615,7 @@ class Daemon:
                 self._next_track_log_s = now_s + _TRACK_LOG_PERIOD_S
                 logger.info("tracks: %s", _format_counters(self.track_counters()))
         except Exception:
-            self._track_log.warning_for("track-io", "track layer chores failed", exc_info=True)
+            self._side_error("tracks")
 
     def _telemetry(
         self, now_s: float, goal_distance_m: float, snap: ObstacleSnapshot
@@ -759,18 +860,28 @@ class Daemon:
         r.late_max_s = stats.late_max_s
         r.early_ticks = stats.early
         r.bad_messages = self.vehicle.bad_messages
+        r.link = self.vehicle.counters()
+        logger.info("mavlink at exit: %s", _format_link(r.link))
+        if r.side_errors:
+            logger.warning("side-work errors during the flight: %s", r.side_errors)
         r.tracks = self.track_counters()
         if r.tracks is not None:
             logger.info("tracks at exit: %s", _format_counters(r.tracks))
         if self._log is not None:
-            r.log_rows = self._log.rows
             self._log.close()
+            r.log_rows = self._log.rows
+            r.log_error = self._log.failed
         self.vehicle.close()
         logger.info(
             "daemon stopped in %s after %d ticks (%d overruns, max lateness %.2f ms, "
             "%d early on a fresh pose)",
             r.final_state.value, r.ticks, r.overruns, 1000 * r.late_max_s, r.early_ticks,
         )  # fmt: skip
+
+
+def _format_link(c: dict[str, int]) -> str:
+    """The MAVLink counters in one line (zeros left out)."""
+    return ", ".join(f"{k} {v}" for k, v in c.items() if v) or "nothing yet"
 
 
 def _format_counters(c: dict[str, Any] | None) -> str:

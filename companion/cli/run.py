@@ -39,6 +39,9 @@ def handler(args: argparse.Namespace) -> int:
         "stop_action_sent": report.stop_action_sent,
         "flight_log": report.log_path,
         "log_rows": report.log_rows,
+        "log_error": report.log_error,
+        "link": report.link,
+        "side_errors": report.side_errors,
     }
     if args.json:
         print(json.dumps(summary))

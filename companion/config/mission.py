@@ -33,6 +33,22 @@ PositiveFloat = Annotated[float, Field(gt=0)]
 Vec3 = tuple[float, float, float]
 
 
+class SigningConfig(Strict):
+    """MAVLink 2 signing: sign everything, accept only packets signed with the same key."""
+
+    key_file: str = Field(
+        description="32-byte key as 64 hex digits (or 32 raw bytes); mode 600, owned by the daemon"
+    )
+    timestamp_file: str | None = Field(
+        default=None,
+        description=(
+            "where the last signing timestamp is kept across restarts; null: "
+            "$STATE_DIRECTORY/signing.timestamp under systemd, else <key_file>.timestamp"
+        ),
+    )
+    link_id: int = Field(default=0, ge=0, le=255, description="our link id in each signature")
+
+
 class ConnectionConfig(Strict):
     """The MAVLink link."""
 
@@ -40,9 +56,28 @@ class ConnectionConfig(Strict):
     system_id: int | None = Field(
         default=None, ge=1, le=255, description="our system id; null adopts the vehicle's"
     )
+    vehicle_system_id: int | None = Field(
+        default=None,
+        ge=1,
+        le=255,
+        description="fly only the autopilot with this system id; null: the first autopilot heard",
+    )
     connect_timeout_s: PositiveFloat | None = Field(
         default=30.0, description="give up if no autopilot heartbeat arrives (null: wait forever)"
     )
+    signing: SigningConfig | None = Field(default=None, description="MAVLink 2 signing (off)")
+    reconnect_initial_s: PositiveFloat = Field(
+        default=0.25, le=60.0, description="first wait before reopening a lost TCP / serial link"
+    )
+    reconnect_max_s: PositiveFloat = Field(
+        default=5.0, le=300.0, description="longest wait between reopen attempts (doubling)"
+    )
+
+    @model_validator(mode="after")
+    def _backoff_ordered(self) -> ConnectionConfig:
+        if self.reconnect_max_s < self.reconnect_initial_s:
+            raise ValueError("reconnect_max_s must be at least reconnect_initial_s")
+        return self
 
     @field_validator("url")
     @classmethod

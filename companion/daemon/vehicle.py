@@ -50,6 +50,20 @@ class VehicleLink(Protocol):
         """Received messages dropped as malformed or invalid."""
         ...
 
+    @property
+    def connected(self) -> bool:
+        """The transport is up (False while a lost TCP / serial link is being reopened)."""
+        ...
+
+    @property
+    def reboots(self) -> int:
+        """Autopilot reboots seen so far (each one forgets the pose)."""
+        ...
+
+    def counters(self) -> dict[str, int]:
+        """Link counters by name (what was dropped and why, reconnects...), for logs."""
+        ...
+
     async def open(self) -> None:
         """Open the transport (raises `companion.errors.LinkError`)."""
         ...

@@ -4,6 +4,16 @@ Folds received events into the `Estimate`, detects the autopilot from its heartb
 heartbeat as an onboard computer (from the daemon's tick, which knows the state), asks for the
 streams again while the pose arrives too slowly, and turns the state machine's actions into
 DO_SET_MODE / ARM / TAKEOFF / SET_MESSAGE_INTERVAL in the autopilot's numbers.
+
+Identity: the first autopilot heartbeat (of ``vehicle_system_id`` if pinned) locks the vehicle's
+system and component id and, on ``udpin``, its source address. Everything else is counted and
+ignored (``foreign``); a second autopilot is logged at most once per 5 s and never followed.
+Pose samples that do not advance on the vehicle's clock are counted and dropped; a reboot of the
+autopilot (its clock going back) forgets the pose and asks for the streams again.
+
+Signing (optional): every packet sent is signed, only packets signed with our key are read,
+and the signing timestamp is saved every 10 s (off the event loop) and at close, so a restart
+never signs with an old one.
 """
 
 from __future__ import annotations
@@ -13,7 +23,9 @@ import contextlib
 import logging
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
+from typing import get_args
 
 from companion.daemon.machine import (
     Action,
@@ -25,12 +37,19 @@ from companion.daemon.machine import (
     Takeoff,
 )
 from companion.errors import LinkError
-from companion.estimate import Estimate, fold
+from companion.estimate import Drop, Estimate, fold_checked
 from companion.mavlink import events as ev
 from companion.mavlink.autopilot import AutopilotName, Flavour, flavour_by_name, flavour_for
 from companion.mavlink.codec import MavlinkCodec
-from companion.mavlink.link import MavlinkLink
+from companion.mavlink.link import Address, Backoff, MavlinkLink
+from companion.mavlink.signing import (
+    SigningError,
+    SigningSetup,
+    start_timestamp,
+    timestamp_from_unix,
+)
 from companion.mavlink.url import LinkUrl
+from companion.ratelimit import RateLimitedLogger
 from companion.types import VelocityCommand
 
 logger = logging.getLogger(__name__)
@@ -47,6 +66,8 @@ _SYSTEM_STATUS = {
     State.FAILSAFE: ev.MAV_STATE_CRITICAL,
     State.YIELDED: ev.MAV_STATE_STANDBY,
 }
+_SIGNING_SAVE_PERIOD_S = 10.0
+"""How often the signing timestamp is saved (a restart signs from one minute past it)."""
 
 
 class MavlinkVehicle:
@@ -58,7 +79,11 @@ class MavlinkVehicle:
         system_id: Our system id, or None to adopt the vehicle's.
         pose_rate_hz: LOCAL_POSITION_NED and ATTITUDE rate to ask for.
         want_origin: Also ask for GPS_GLOBAL_ORIGIN and HOME_POSITION (geodetic goals).
+        vehicle_system_id: Fly only the autopilot with this system id (None: the first one).
+        signing: Sign with this key and accept only packets signed with it (None: no signing).
+        backoff: Waits between attempts to reopen a lost TCP / serial link.
         clock: Monotonic clock (receive stamps).
+        wall_clock: Unix time (the signing timestamp follows it).
     """
 
     def __init__(
@@ -69,10 +94,14 @@ class MavlinkVehicle:
         system_id: int | None = None,
         pose_rate_hz: float = 50.0,
         want_origin: bool = False,
+        vehicle_system_id: int | None = None,
+        signing: SigningSetup | None = None,
+        backoff: Backoff | None = None,
         clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
-        self.codec = MavlinkCodec(system_id=system_id or 1)
-        self.link = MavlinkLink(url, self._on_events, self.codec, clock)
+        self.codec = MavlinkCodec(system_id=system_id or vehicle_system_id or 1)
+        self.link = MavlinkLink(url, self._on_events, self.codec, clock, backoff=backoff)
         self.flavour: Flavour | None = None
         self._estimate = Estimate()
         self._expected = flavour_by_name(expected) if expected is not None else None
@@ -88,6 +117,15 @@ class MavlinkVehicle:
         self._update = asyncio.Event()
         self._mode_accepted = False
         self._pose_listener: Callable[[], None] | None = None
+        self._pin = vehicle_system_id
+        self._vehicle_addr: Address | None = None
+        self._counts: Counter[str] = Counter()
+        self._warn = RateLimitedLogger(logger, 5.0, clock)
+        self._rerequest = False
+        self._signing = signing
+        self._wall_clock = wall_clock
+        self._next_signing_save_s = -math.inf
+        self._signing_save: asyncio.Future[None] | None = None
 
     # -- VehicleLink properties ----------------------------------------------------------------
 
@@ -122,6 +160,45 @@ class MavlinkVehicle:
         return self.codec.stats.dropped
 
     @property
+    def connected(self) -> bool:
+        """See `VehicleLink.connected`."""
+        return self.link.connected
+
+    @property
+    def reboots(self) -> int:
+        """See `VehicleLink.reboots`."""
+        return self._estimate.reboots
+
+    def counters(self) -> dict[str, int]:
+        """See `VehicleLink.counters`."""
+        d, k, c = self.codec.stats, self.link.stats, self._counts
+        return {
+            "messages": d.messages,
+            "accepted": c["accepted"],
+            "dropped": sum(c[reason] for reason in get_args(Drop)),
+            "bad_data": d.bad_data,
+            "bad_chunks": d.bad_chunks,
+            "rejected": d.rejected,
+            "ignored": d.ignored,
+            "undetected": c["undetected"],
+            "foreign": c["foreign"],
+            "second_autopilot": c["second_autopilot"],
+            "duplicate": c["duplicate"],
+            "reordered": c["reordered"],
+            "out_of_bounds": c["out_of_bounds"],
+            "reboots": c["reboot"],
+            "unsigned": d.unsigned,
+            "bad_signature": d.bad_signature,
+            "replayed": d.replayed,
+            "signing_save_errors": c["signing_save_errors"],
+            "disconnects": k.disconnects,
+            "reconnect_attempts": k.reconnect_attempts,
+            "reconnects": k.reconnects,
+            "send_dropped": k.send_dropped,
+            "send_errors": k.send_errors,
+        }
+
+    @property
     def url(self) -> LinkUrl:
         """The connection URL."""
         return self.link.url
@@ -129,42 +206,120 @@ class MavlinkVehicle:
     # -- I/O -----------------------------------------------------------------------------------
 
     async def open(self) -> None:
-        """See `VehicleLink.open`."""
+        """See `VehicleLink.open` (also raises `SigningError`: the timestamp cannot be kept)."""
+        if self._signing is not None:
+            self._start_signing(self._signing)
         await self.link.open()
 
+    def _start_signing(self, signing: SigningSetup) -> None:
+        stored, why = signing.store.load()
+        if stored is None and why != "no timestamp file yet":
+            logger.warning("signing: %s (%s); starting from the clock", why, signing.store.path)
+        first = start_timestamp(stored, self._wall_clock())
+        try:
+            # Saved before anything is signed: a daemon that cannot keep its timestamp must not
+            # start, or its next restart could sign with timestamps the autopilot already saw.
+            signing.store.save(first)
+        except OSError as exc:
+            raise SigningError(
+                f"cannot write the signing timestamp file {signing.store.path}: "
+                f"{exc.strerror or exc} (set connection.signing.timestamp_file)"
+            ) from exc
+        self.codec.setup_signing(signing.key, first, signing.link_id)
+        logger.info(
+            "MAVLink signing on (link id %d): unsigned and wrongly signed packets are dropped; "
+            "timestamp kept in %s",
+            signing.link_id, signing.store.path,
+        )  # fmt: skip
+
     def close(self) -> None:
-        """See `VehicleLink.close`."""
+        """See `VehicleLink.close` (the signing timestamp is saved one last time)."""
         self.link.close()
+        if self._signing is not None and self.codec.signing:
+            try:
+                self._signing.store.save(self.codec.signing_timestamp)
+            except OSError as exc:
+                logger.warning("signing: cannot save the timestamp at exit: %s", exc)
 
     def set_pose_listener(self, listener: Callable[[], None] | None) -> None:
         """See `VehicleLink.set_pose_listener`."""
         self._pose_listener = listener
 
-    def _on_events(self, events: list[ev.Event], rx_s: float) -> None:
+    def _on_events(self, events: list[ev.Event], rx_s: float, addr: Address | None) -> None:
         est = self._estimate
+        counts = self._counts
+        # udpin: once locked, a datagram from any other address is not the vehicle's.
+        elsewhere = self._vehicle_addr is not None and addr != self._vehicle_addr
         pose_in = False
         for e in events:
-            est = fold(est, e, rx_s)
-            if isinstance(e, ev.LocalPosition) and est.pose_rx_s == rx_s:
+            if elsewhere:
+                self._ignore(e, "foreign", addr)
+                continue
+            detected = est.detected
+            est, drop = fold_checked(est, e, rx_s, self._pin)
+            if drop is not None:
+                self._ignore(e, drop, addr)
+                continue
+            counts["accepted"] += 1
+            if not detected and est.detected and addr is not None:
+                self._vehicle_addr = addr
+                self.link.lock_peer(addr)
+            if isinstance(e, ev.LocalPosition):
                 self._pose_count += 1
                 pose_in = True
-            elif isinstance(e, ev.Attitude) and est.attitude_rx_s == rx_s:
+            elif isinstance(e, ev.Attitude):
                 pose_in = True
-            elif isinstance(e, ev.Heartbeat) and est.heartbeat_rx_s == rx_s:
+            elif isinstance(e, ev.Heartbeat):
                 self._update.set()
             elif (
-                isinstance(e, ev.CommandAck)
-                and e.command == ev.MAV_CMD_DO_SET_MODE
-                and e.accepted
-                and e.system_id == est.system_id
+                isinstance(e, ev.CommandAck) and e.command == ev.MAV_CMD_DO_SET_MODE and e.accepted
             ):
                 self._mode_accepted = True
                 self._update.set()
-            elif isinstance(e, ev.StatusText) and e.system_id == est.system_id:
+            elif isinstance(e, ev.StatusText):
                 logger.info("vehicle says: %s", e.text)
         self._estimate = est
         if pose_in and self._pose_listener is not None:
             self._pose_listener()
+
+    def _ignore(self, e: ev.Event, drop: Drop, addr: Address | None) -> None:
+        """Count an event the estimate did not take; say so when it matters."""
+        self._counts[drop] += 1
+        est = self._estimate
+        if (
+            drop == "foreign"
+            and isinstance(e, ev.Heartbeat)
+            and e.is_autopilot
+            and (est.detected or self._pin is not None)
+        ):
+            self._counts["second_autopilot"] += 1
+            where = f" from {addr[0]}:{addr[1]}" if addr is not None else ""
+            ours = (
+                f"system {est.system_id} component {est.component_id}"
+                if est.detected
+                else f"system {self._pin} (connection.vehicle_system_id)"
+            )
+            self._warn.warning_for(
+                "second-autopilot",
+                "ignoring an autopilot that is not our vehicle: system %d component %d%s "
+                "(we fly %s)",
+                e.system_id, e.component_id, where, ours,
+            )  # fmt: skip
+        elif drop == "reboot":
+            self._rerequest = True
+            what = "LOCAL_POSITION_NED" if isinstance(e, ev.LocalPosition) else "ATTITUDE"
+            last = (
+                est.pose_time_boot_s
+                if isinstance(e, ev.LocalPosition)
+                else est.attitude_time_boot_s
+            )
+            logger.warning(
+                "autopilot rebooted? %s time went back from %.3f s to %.3f s: pose and origin "
+                "forgotten, streams requested again",
+                what, last, getattr(e, "time_boot_s", math.nan),
+            )  # fmt: skip
+        elif drop == "out_of_bounds":
+            self._warn.warning_for("out-of-bounds", "dropped a pose with impossible values: %s", e)
 
     # -- housekeeping --------------------------------------------------------------------------
 
@@ -174,9 +329,40 @@ class MavlinkVehicle:
             self._detect()
         if now_s - self._last_heartbeat_s >= 1.0:
             self._last_heartbeat_s = now_s
+            if self.codec.signing:
+                # Sign on the real clock's time when it is ahead (pymavlink only counts packets).
+                self.codec.advance_signing_timestamp(timestamp_from_unix(self._wall_clock()))
             self.link.send(self.codec.encode_heartbeat(_SYSTEM_STATUS[state]))
+        if self._signing is not None and now_s >= self._next_signing_save_s:
+            self._next_signing_save_s = now_s + _SIGNING_SAVE_PERIOD_S
+            self._save_signing_timestamp()
+        if self._rerequest and self.flavour is not None:
+            # A rebooted autopilot forgot our SET_MESSAGE_INTERVALs (and maybe its origin).
+            self._rerequest = False
+            self.execute(RequestStreams())
         if self.flavour is not None and state != State.CONNECTING:
             self._watch_pose_rate(now_s)
+
+    def _save_signing_timestamp(self) -> None:
+        """Save the signing timestamp on a worker thread (an SD card can stall for 100 ms)."""
+        if self._signing is None or not self.codec.signing:
+            return
+        if self._signing_save is not None and not self._signing_save.done():
+            return
+        fut = asyncio.get_running_loop().run_in_executor(
+            None, self._signing.store.save, self.codec.signing_timestamp
+        )
+        fut.add_done_callback(self._saved)
+        self._signing_save = fut
+
+    def _saved(self, fut: asyncio.Future[None]) -> None:
+        exc = None if fut.cancelled() else fut.exception()
+        if exc is not None:
+            self._counts["signing_save_errors"] += 1
+            self._warn.warning_for(
+                "signing-save", "signing: cannot save the timestamp (%d failures): %s",
+                self._counts["signing_save_errors"], exc,
+            )  # fmt: skip
 
     def _detect(self) -> None:
         est = self._estimate

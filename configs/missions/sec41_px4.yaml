@@ -11,6 +11,13 @@ name: sec41-px4
 connection:
   url: udpin:127.0.0.1:14540        # PX4 SITL's onboard link sends to 14540
   connect_timeout_s: 30
+  vehicle_system_id: null           # e.g. 1: fly only that autopilot (null: the first heard)
+  reconnect_initial_s: 0.25         # tcp/serial: first wait before reopening a lost link
+  reconnect_max_s: 5.0              # ... doubling up to this (jittered)
+  # signing:                        # MAVLink 2 signing (README "The MAVLink link")
+  #   key_file: /etc/blf-companion/signing.key      # 64 hex digits, chmod 600
+  #   timestamp_file: null          # default: $STATE_DIRECTORY/signing.timestamp, else <key>.timestamp
+  #   link_id: 0
 autopilot: px4                      # refuse to fly anything else
 control:
   rate_hz: 50

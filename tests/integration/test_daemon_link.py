@@ -7,7 +7,10 @@ import contextlib
 import logging
 import os
 import socket
+import struct
+import time
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -15,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from companion.errors import LinkError
 from companion.mavlink import events as ev
 from companion.mavlink.codec import MavlinkCodec
-from companion.mavlink.link import MavlinkLink
+from companion.mavlink.link import Backoff, MavlinkLink
 from companion.mavlink.url import parse_url
 from sitl_mock.testing import free_tcp_port, free_udp_port
 
@@ -38,7 +41,7 @@ class Collector:
         self.events: list[ev.Event] = []
         self.got = asyncio.Event()
 
-    def __call__(self, events: list[ev.Event], rx_s: float) -> None:
+    def __call__(self, events: list[ev.Event], rx_s: float, addr: object) -> None:
         assert rx_s > 0
         self.events += events
         self.got.set()
@@ -184,3 +187,117 @@ async def test_refused_tcp_raises_link_error() -> None:
     port = free_tcp_port()
     with pytest.raises(LinkError, match="refused"):
         await MavlinkLink(parse_url(f"tcp:127.0.0.1:{port}"), Collector()).open()
+
+
+# -- losing the link and getting it back ----------------------------------------------------------
+
+FAST = Backoff(0.05, 0.4)
+"""Short waits, so a test sees several attempts; the cap keeps the CPU bound meaningful."""
+
+
+async def cpu_share_while(pred: Callable[[], bool], window_s: float) -> float:
+    """The process CPU time spent per wall second over ``window_s`` while ``pred()`` holds."""
+    wall0, cpu0 = time.monotonic(), time.process_time()
+    end = wall0 + window_s
+    while time.monotonic() < end:  # an observation window, not a sync sleep
+        assert pred()
+        await asyncio.sleep(0.1)
+    return (time.process_time() - cpu0) / (time.monotonic() - wall0)
+
+
+@pytest.mark.parametrize("how", ["eof", "reset"])
+async def test_a_lost_tcp_connection_is_reopened_with_backoff_and_no_busy_loop(how: str) -> None:
+    clients: list[asyncio.StreamWriter] = []
+
+    async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        clients.append(writer)
+        writer.write(vehicle_heartbeat())
+        await writer.drain()
+        with contextlib.suppress(ConnectionError):
+            await reader.read()  # until the client goes
+
+    server = await asyncio.start_server(serve, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    got = Collector()
+    link = MavlinkLink(parse_url(f"tcp:127.0.0.1:{port}"), got, backoff=FAST)
+    await link.open()
+    try:
+        await asyncio.wait_for(got.wait(), 3.0)
+        # The server goes away: it stops listening and ends (or resets) the connection.
+        server.close()
+        for w in clients:
+            if how == "reset":
+                w.get_extra_info("socket").setsockopt(
+                    socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)
+                )
+                w.transport.abort()
+            else:
+                w.close()
+        await server.wait_closed()
+        await until(lambda: not link.connected)
+        assert link.stats.disconnects == 1
+        assert not link.send(MavlinkCodec().encode_heartbeat(3))  # dropped, counted
+        share = await cpu_share_while(lambda: not link.connected, 2.0)
+        assert share < 0.01, f"{100 * share:.2f} % of a core while disconnected"
+        attempts = link.stats.reconnect_attempts
+        assert 3 <= attempts <= 12  # backing off: 50 ms doubling to a 0.4 s cap over 2 s
+        # The server is back on the same port: the link reopens and reads again.
+        got.got.clear()
+        server = await asyncio.start_server(serve, "127.0.0.1", port)
+        await until(lambda: link.connected, 3.0)
+        await asyncio.wait_for(got.wait(), 3.0)
+        assert link.stats.reconnects == 1
+    finally:
+        link.close()
+        server.close()
+        await server.wait_closed()
+
+
+async def test_a_hung_up_serial_port_is_closed_without_spinning_and_reopened(
+    tmp_path: Path,
+) -> None:
+    master, slave = os.openpty()
+    device = tmp_path / "ttyVEHICLE"  # a stable name, like /dev/serial/by-id/...
+    device.symlink_to(os.ttyname(slave))
+    got = Collector()
+    link = MavlinkLink(parse_url(f"serial:{device}:57600"), got, backoff=FAST)
+    await link.open()
+    try:
+        os.write(master, vehicle_heartbeat())
+        await asyncio.wait_for(got.wait(), 3.0)
+        # Unplugged: the other end of the pty goes away (reads now fail with EIO for ever).
+        os.close(master)
+        os.close(slave)
+        await until(lambda: not link.connected)
+        reads = link.stats.bytes_in
+        share = await cpu_share_while(lambda: not link.connected, 2.0)
+        assert share < 0.01, f"{100 * share:.2f} % of a core while hung up"
+        assert link.stats.bytes_in == reads and link.stats.disconnects == 1
+        assert link.stats.reconnect_attempts >= 3  # it keeps trying, slowly
+        # Plugged in again (a new tty behind the same name): reopened, reading again.
+        master, slave = os.openpty()
+        device.unlink()
+        device.symlink_to(os.ttyname(slave))
+        await until(lambda: link.connected, 3.0)
+        got.got.clear()
+        os.write(master, vehicle_heartbeat())
+        await asyncio.wait_for(got.wait(), 3.0)
+        assert link.stats.reconnects == 1
+    finally:
+        link.close()
+        for fd in (master, slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+async def test_a_closed_link_stops_reopening() -> None:
+    port = free_tcp_port()
+    server = await asyncio.start_server(lambda r, w: None, "127.0.0.1", port)
+    link = MavlinkLink(parse_url(f"tcp:127.0.0.1:{port}"), Collector(), backoff=FAST)
+    await link.open()
+    server.close()
+    await server.wait_closed()
+    link._lost("test")
+    link.close()
+    await asyncio.sleep(0.3)
+    assert link.stats.reconnect_attempts == 0 and not link.connected

@@ -67,6 +67,25 @@ def test_errors_name_every_bad_field() -> None:
     assert "expected udpin" in bad["connection.url"]
 
 
+def test_link_settings_are_validated_with_their_paths() -> None:
+    bad = problems({
+        "scenario": "paper_exp1.yaml",
+        "connection": {
+            "vehicle_system_id": 0,
+            "signing": {"key_file": "k", "link_id": 300, "passphrase": "x"},
+        },
+    })  # fmt: skip
+    assert set(bad) >= {
+        "connection.vehicle_system_id", "connection.signing.link_id",
+        "connection.signing.passphrase",
+    }  # fmt: skip
+    ok = mission_from_dict({"scenario": "paper_exp1.yaml"}, "m.yaml", ROOT / "configs")
+    assert ok.config.connection.signing is None and ok.config.connection.reconnect_max_s == 5.0
+    backoff = {"reconnect_initial_s": 2.0, "reconnect_max_s": 1.0}
+    order = problems({"scenario": "paper_exp1.yaml", "connection": backoff})
+    assert any("reconnect_max_s" in why for why in order.values())
+
+
 def test_a_goal_is_either_ned_or_geodetic() -> None:
     bad = problems({"goals": [{"pos_ned_m": [1, 2, 3], "lat_deg": 47.0}]})
     assert "not both" in bad["goals[0]"]
