@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import logging
 import socket
+import struct
 from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
@@ -60,6 +61,7 @@ class Link:
         self._udp_targets: list[Address] = []
         self._udp_peers: OrderedDict[Address, Any] = OrderedDict()
         self._tcp_server: asyncio.Server | None = None
+        self._tcp_listen: Address | None = None
         self._tcp_clients: dict[str, tuple[asyncio.StreamWriter, Any]] = {}
         self._tcp_tasks: set[asyncio.Task[None]] = set()
         self._pending: set[asyncio.TimerHandle] = set()
@@ -95,10 +97,40 @@ class Link:
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.udp_port = int(transport.get_extra_info("sockname")[1])
         if tcp_listen is not None:
-            self._tcp_server = await asyncio.start_server(
-                self._on_tcp_client, tcp_listen[0], tcp_listen[1]
-            )
-            self.tcp_port = int(self._tcp_server.sockets[0].getsockname()[1])
+            self._tcp_listen = tcp_listen
+            await self.start_tcp()
+
+    async def start_tcp(self) -> None:
+        """(Re)start the TCP server, on the port it had before if it had one."""
+        if self._tcp_listen is None or self._tcp_server is not None:
+            return
+        port = self.tcp_port if self.tcp_port is not None else self._tcp_listen[1]
+        self._tcp_server = await asyncio.start_server(
+            self._on_tcp_client, self._tcp_listen[0], port
+        )
+        self.tcp_port = int(self._tcp_server.sockets[0].getsockname()[1])
+
+    async def stop_tcp(self, reset: bool = False) -> None:
+        """Stop the TCP server and drop every client: end of stream, or a reset (RST)."""
+        if self._tcp_server is None:
+            return
+        self._tcp_server.close()
+        for writer, _ in list(self._tcp_clients.values()):
+            if reset:
+                sock = writer.get_extra_info("socket")
+                if sock is not None:
+                    # Linger 0: close() sends RST instead of FIN (a crashed or rebooted server).
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+                writer.transport.abort()
+            else:
+                writer.close()
+        for task in list(self._tcp_tasks):
+            task.cancel()
+        for task in list(self._tcp_tasks):
+            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
+                await task
+        await self._tcp_server.wait_closed()
+        self._tcp_server = None
 
     async def close(self) -> None:
         """Close every socket and cancel delayed deliveries."""
@@ -110,17 +142,7 @@ class Link:
         if self._udp is not None:
             self._udp.close()
             self._udp = None
-        if self._tcp_server is not None:
-            self._tcp_server.close()
-            for writer, _ in list(self._tcp_clients.values()):
-                writer.close()
-            for task in list(self._tcp_tasks):
-                task.cancel()
-            for task in list(self._tcp_tasks):
-                with contextlib.suppress(asyncio.CancelledError, ConnectionError):
-                    await task
-            await self._tcp_server.wait_closed()
-            self._tcp_server = None
+        await self.stop_tcp()
 
     # -- outgoing ----------------------------------------------------------------------------
 

@@ -128,6 +128,14 @@ class ThreadedMockVehicle:
         """See `MockVehicle.blackout`; returns the window in sim seconds."""
         return self.call(lambda v: v.blackout(duration_s, start_in_s))
 
+    def tcp_down(self, reset: bool = False) -> None:
+        """See `MockVehicle.tcp_down`."""
+        self._submit(self.vehicle.tcp_down(reset), 5.0)
+
+    def tcp_up(self) -> None:
+        """See `MockVehicle.tcp_up`."""
+        self._submit(self.vehicle.tcp_up(), 5.0)
+
     def set_faults(self, faults: FaultConfig) -> None:
         """See `MockVehicle.set_faults`."""
         self.call(lambda v: v.set_faults(faults))

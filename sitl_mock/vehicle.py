@@ -308,6 +308,16 @@ class MockVehicle:
         self._rx_faults.extra_blackouts_s.append(window)
         return window
 
+    async def tcp_down(self, reset: bool = False) -> None:
+        """Stop the TCP server and drop its clients (end of stream, or RST with ``reset``)."""
+        await self._link.stop_tcp(reset)
+        self.stack.events.append((self._now_s, "tcp server down" + (" (reset)" if reset else "")))
+
+    async def tcp_up(self) -> None:
+        """Serve TCP again on the same port."""
+        await self._link.start_tcp()
+        self.stack.events.append((self._now_s, "tcp server up"))
+
     def set_prearm_failure(self, reason: str | None) -> None:
         """Make arming fail with ``reason`` (None clears it)."""
         self.stack.prearm_failure = reason
