@@ -176,6 +176,18 @@ def _order(last_s: float, t_s: float) -> Drop | None:
     return "reboot" if last_s - t_s > REBOOT_STEP_S else "reordered"
 
 
+def _not_newer(
+    est: Estimate, last_s: float, t_s: float, *, position: bool
+) -> tuple[Estimate, Drop] | None:
+    """The outcome for a sample stamped ``t_s`` that is not newer than ``last_s``, else None."""
+    order = _order(last_s, t_s)
+    if order is None:
+        return None
+    if order == "reboot":
+        return _rebooted(est, t_s if position else math.nan, math.nan if position else t_s), order
+    return est, order
+
+
 def _rebooted(est: Estimate, pose_t_s: float, attitude_t_s: float) -> Estimate:
     """The estimate after an autopilot reboot: the same vehicle, nothing known of its pose."""
     return est._replace(
@@ -239,11 +251,9 @@ def fold_checked(
         # The codec already drops these; never let NaN or 1e38 m in whoever made the event.
         if position_problem(tuple(pos.tolist()), tuple(vel.tolist())) is not None:
             return est, "out_of_bounds"
-        order = _order(est.pose_time_boot_s, event.time_boot_s)
-        if order == "reboot":
-            return _rebooted(est, event.time_boot_s, math.nan), order
-        if order is not None:
-            return est, order
+        late = _not_newer(est, est.pose_time_boot_s, event.time_boot_s, position=True)
+        if late is not None:
+            return late
         return est._replace(
             pos_ned_m=pos, vel_ned_m_s=vel, pose_rx_s=rx_s, pose_time_boot_s=event.time_boot_s
         ), None
@@ -253,11 +263,9 @@ def fold_checked(
             is not None
         ):
             return est, "out_of_bounds"
-        order = _order(est.attitude_time_boot_s, event.time_boot_s)
-        if order == "reboot":
-            return _rebooted(est, math.nan, event.time_boot_s), order
-        if order is not None:
-            return est, order
+        late = _not_newer(est, est.attitude_time_boot_s, event.time_boot_s, position=False)
+        if late is not None:
+            return late
         return est._replace(
             yaw_rad=event.yaw_rad, attitude_rx_s=rx_s, attitude_time_boot_s=event.time_boot_s
         ), None

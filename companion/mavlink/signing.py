@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import os
 import stat
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -138,7 +139,9 @@ class TimestampStore:
         Raises:
             OSError: the directory is not writable, the disk is full...
         """
-        tmp = self.path.with_name(self.path.name + ".tmp")
+        # A name of its own per writer: the periodic save (a worker thread) may overlap the one
+        # at exit; whichever lands last is at most 10 s old, well inside the restart margin.
+        tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         try:
             os.write(fd, f"{int(timestamp)}\n".encode("ascii"))

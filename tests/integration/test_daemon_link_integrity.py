@@ -11,12 +11,12 @@ import logging
 import math
 import socket
 import time
-from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from flying import flight, setpoints_received, until
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.app import Daemon
@@ -33,46 +33,6 @@ WRONG = bytes.fromhex("a0c3" * 16)
 POSCTL = 0x30000
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
-
-
-async def until(pred: Callable[[], bool], timeout_s: float, what: str) -> float:
-    """Wait until ``pred()`` holds (checked every 10 ms); return the time it took."""
-    start = time.monotonic()
-    while not pred():
-        if time.monotonic() - start > timeout_s:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        await asyncio.sleep(0.01)
-    return time.monotonic() - start
-
-
-def setpoints_received(vehicle: ThreadedMockVehicle) -> int:
-    return vehicle.counters().get("rx.SET_POSITION_TARGET_LOCAL_NED", 0)
-
-
-@contextlib.asynccontextmanager
-async def flight(
-    mission: dict[str, Any] | None = None,
-    mock: dict[str, Any] | None = None,
-    url: Callable[[ThreadedMockVehicle], str] | None = None,
-    on_status: Callable[[Any], None] | None = None,
-) -> AsyncIterator[tuple[ThreadedMockVehicle, Daemon]]:
-    """The mock (PX4, paper_exp1) and a daemon flying it with ``engagement: auto``."""
-    vehicle = ThreadedMockVehicle(mock_config(SCENARIO, "px4", **(mock or {})))
-    vehicle.start()
-    task: asyncio.Task[Any] | None = None
-    try:
-        overrides = dict(mission or {})
-        if url is not None:
-            overrides["connection"] = {"url": url(vehicle), **overrides.get("connection", {})}
-        m = demo_mission(SCENARIO, vehicle.udp_port, overrides)
-        daemon = Daemon(m, on_status=on_status)
-        task = asyncio.create_task(daemon.run(), name="daemon")
-        yield vehicle, daemon
-    finally:
-        if task is not None:
-            daemon.stop()
-            await asyncio.wait_for(task, timeout=10.0)
-        vehicle.stop()
 
 
 def assert_reached_safely(report: dict[str, Any]) -> None:
@@ -206,7 +166,7 @@ async def test_with_signing_an_unsigned_or_wrongly_keyed_peer_can_neither_comman
     mock = {"udp_targets": (("127.0.0.1", port),), "signing_key": KEY}
     mission = {"connection": {"signing": {"key_file": key_file(tmp_path, KEY)}}}
     url = f"udpin:127.0.0.1:{port}"
-    async with flight(mission, mock, url=lambda _v: url) as (vehicle, daemon):
+    async with flight(mission=mission, mock=mock, url=lambda _v: url) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.NAVIGATING, 30.0, "navigating")
         intruders = [Impostor(port, 1), Impostor(port, 1, signing_key=WRONG)]
         commanders = [MavClient(vehicle.udp_port), MavClient(vehicle.udp_port, signing_key=WRONG)]
@@ -280,9 +240,9 @@ async def test_the_mock_tcp_server_restarted_mid_flight_fails_safe_and_never_ree
     def url(v: ThreadedMockVehicle) -> str:
         return f"tcp:127.0.0.1:{v.tcp_port}"
 
-    async with flight(mission, mock, url=url) as (vehicle, daemon):
+    async with flight(mission=mission, mock=mock, url=url) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.NAVIGATING, 30.0, "navigating")
-        vehicle.tcp_down()
+        vehicle.tcp_down(reset=True)  # a crashed server: RST, not a clean end of stream
         # The link's state is the heartbeat: failsafe at once, not after the 5 s timeout.
         lag = await until(lambda: daemon.memory.state == State.FAILSAFE, 1.0, "failsafe")
         assert "heartbeat lost" in daemon.memory.reason and lag < 0.5
@@ -319,7 +279,7 @@ async def test_a_full_disk_and_a_failing_status_callback_do_not_stop_the_flight(
             raise RuntimeError("display went away")
 
     log = tmp_path / "flight.csv"
-    async with flight({"flight_log": str(log)}, on_status=status) as (vehicle, daemon):
+    async with flight(mission={"flight_log": str(log)}, on_status=status) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.NAVIGATING, 30.0, "navigating")
         assert daemon._log is not None
         # The card fills up mid-flight: every write from now on fails with ENOSPC.

@@ -8,68 +8,25 @@ condition with a deadline; assertions about the vehicle read the mock.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import csv
 import math
 import time
-from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from flying import flight, setpoints_received, until
 
-from companion.app import Daemon, mission_limits
-from companion.cli.demo import demo_mission, mock_config
 from companion.daemon.machine import State
 from companion.types import ControlOutput, VelocityCommand, vec3
 from sitl_mock.faults import FaultConfig
-from sitl_mock.threaded import ThreadedMockVehicle
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 EXTERNAL = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
-
-
-async def until(pred: Callable[[], bool], timeout_s: float, what: str) -> float:
-    """Wait until ``pred()`` holds (checked every 10 ms); return the time it took."""
-    start = time.monotonic()
-    while not pred():
-        if time.monotonic() - start > timeout_s:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        await asyncio.sleep(0.01)
-    return time.monotonic() - start
-
-
-def setpoints_received(vehicle: ThreadedMockVehicle) -> int:
-    return vehicle.counters().get("rx.SET_POSITION_TARGET_LOCAL_NED", 0)
-
-
-@contextlib.asynccontextmanager
-async def flight(
-    autopilot: str,
-    scenario: str = "paper_exp1",
-    mission: dict[str, Any] | None = None,
-    mock: dict[str, Any] | None = None,
-    law: Callable[[Any], Any] | None = None,
-) -> AsyncIterator[tuple[ThreadedMockVehicle, Daemon]]:
-    vehicle = ThreadedMockVehicle(
-        mock_config(CONFIGS / f"{scenario}.yaml", autopilot, **(mock or {}))
-    )
-    vehicle.start()
-    task: asyncio.Task[Any] | None = None
-    try:
-        m = demo_mission(CONFIGS / f"{scenario}.yaml", vehicle.udp_port, mission)
-        daemon = Daemon(m, law=law(m.controller.build(mission_limits(m))) if law else None)
-        task = asyncio.create_task(daemon.run(), name="daemon")
-        yield vehicle, daemon
-    finally:
-        if task is not None:
-            daemon.stop()
-            await asyncio.wait_for(task, timeout=10.0)
-        vehicle.stop()
 
 
 def log_rows(path: Path) -> list[dict[str, str]]:
