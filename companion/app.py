@@ -558,7 +558,7 @@ class Daemon:
             kind, "%s failed (%d so far); the flight goes on", kind, errors[kind], exc_info=True
         )
 
-    def _log_link_counters(self, *, always: bool = False) -> None:
+    def _log_link_counters(self) -> None:
         """Log the MAVLink counters when a drop counter moved since the last line."""
         try:
             c = self.vehicle.counters()
@@ -566,7 +566,7 @@ class Daemon:
             self._side_error("link_counters")
             return
         moved = any(c.get(k, 0) != self._link_logged.get(k, 0) for k in _LINK_DROPS)
-        if moved or always:
+        if moved:
             self._link_logged = c
             logger.info("mavlink: %s", _format_link(c))
 
