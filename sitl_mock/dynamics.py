@@ -181,7 +181,9 @@ def step(
             if state.on_ground:
                 new_pos[:2] = state.pos_ned_m[:2]
             new_vel = np.zeros(3)
-            accel = (new_vel - vel) / dt_s if dt_s > 0.0 else np.zeros(3)
+            # The ground, not the rotors, stopped it: the airframe sits level (the reported
+            # attitude comes from this), so the stop is no tilt and no motor acceleration.
+            accel = np.zeros(3)
             on_ground = True
             yaw_rate = 0.0 if not demand.motors_on else yaw_rate
     return replace(

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion.types import vec3
@@ -126,6 +126,8 @@ anything = st.floats(allow_nan=True, allow_infinity=True)
 
 
 @settings(max_examples=200, deadline=None)
+# Touchdown while sliding: the ground's stop once counted as a 30 m/s^2 motor acceleration.
+@example(vx=0.0, vy=1.0, vz=1.0, yaw_rate=0.0, on=True, z=-0.03125)
 @given(vx=anything, vy=finite, vz=finite, yaw_rate=anything, on=st.booleans(), z=st.floats(-100, 0))
 def test_any_demand_keeps_the_state_finite_and_within_limits(
     vx: float, vy: float, vz: float, yaw_rate: float, on: bool, z: float
