@@ -25,6 +25,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import signal
 import time
 from collections.abc import Callable
@@ -35,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from companion.config.mission import Mission
+from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.daemon.geometry import (
     BoxFence,
@@ -65,6 +67,7 @@ from companion.daemon.vehicle import VehicleLink
 from companion.errors import CompanionError, ConfigError, LinkError
 from companion.estimate import Estimate
 from companion.flightlog import FlightLog, TickRecord
+from companion.flights import FlightRecorder
 from companion.geodesy import GeoOrigin, frame_of_autopilot
 from companion.loop import (
     LATE_POSE_WAIT_FRACTION,
@@ -84,6 +87,9 @@ from companion.mavlink.signing import (
 from companion.mavlink.vehicle import MavlinkVehicle
 from companion.ratelimit import RateLimitedLogger
 from companion.scenario import ScriptedObstacle
+from companion.service.sdnotify import Notifier
+from companion.service.status import StatusServer
+from companion.service.systemd import ServiceNotify, status_text
 from companion.tracks.zenoh_io import TelemetryValue, TrackLayer, open_track_layer
 from companion.types import (
     ControlOutput,
@@ -276,6 +282,8 @@ class Daemon:
         vehicle: The vehicle link (pymavlink on the mission's URL if omitted).
         clock: Monotonic clock.
         on_status: Called at about 10 Hz from the tick with a `DaemonStatus` (must not block).
+        notifier: The systemd notify socket (`run_daemon` passes the environment's; default:
+            none).
     """
 
     def __init__(
@@ -287,6 +295,7 @@ class Daemon:
         vehicle: VehicleLink | None = None,
         clock: Callable[[], float] = time.monotonic,
         on_status: Callable[[DaemonStatus], None] | None = None,
+        notifier: Notifier | None = None,
     ) -> None:
         cfg = mission.config
         self.mission = mission
@@ -344,6 +353,11 @@ class Daemon:
         self._reboots_seen = 0
         self._next_link_log_s = -math.inf
         self._link_logged: dict[str, int] = {}
+        # Service side (companion.service): systemd notify, status socket, per-flight logs.
+        self.service = ServiceNotify(notifier or Notifier(None), self.loop.period_s, clock)
+        self._flights: FlightRecorder | None = None
+        self._status_server: StatusServer | None = None
+        self._view: tuple[float, float, ObstacleSnapshot] | None = None
 
     # -- inputs and controls ---------------------------------------------------------------------
 
@@ -519,6 +533,11 @@ class Daemon:
         for action in decision.actions:
             v.execute(action)
         # Side work from here on: the setpoint is out; nothing below may end the loop.
+        self._view = (now, dist, snap)
+        try:
+            self._notify_systemd(timing, goals, dist)
+        except Exception:
+            self._side_error("systemd")
         if self.tracks is not None:
             self._track_io(now, vstate, obs.pose_fresh, dist, snap)
         # Entering or leaving failsafe / yielded is what an operator must see.
@@ -530,7 +549,7 @@ class Daemon:
             logger.log(level, "%s", note)
         if self.memory.state != before.state:
             self.report.states.append((round(now - self._start_s, 3), self.memory.state.value))
-        if self._log is not None:
+        if self._log is not None or self._flights is not None:
             try:
                 self._write_log(
                     timing=timing,
@@ -621,10 +640,17 @@ class Daemon:
         self, now_s: float, goal_distance_m: float, snap: ObstacleSnapshot
     ) -> dict[str, TelemetryValue]:
         status = self.status(now_s, goal_distance_m, snap)
+        goals = self._goals
+        goal = goals[min(status.goal_index, len(goals) - 1)].pos_ned_m if goals else None
         return {
             "state": status.state.value,
             "mode": status.mode,
+            "armed": self.vehicle.estimate.armed,
             "goal_index": status.goal_index,
+            "goal_count": len(self.mission.goals),
+            "goal_n_m": float(goal[0]) if goal is not None else None,
+            "goal_e_m": float(goal[1]) if goal is not None else None,
+            "goal_d_m": float(goal[2]) if goal is not None else None,
             "dist_to_goal_m": round(goal_distance_m, 3),
             "closest_id": status.closest[0] if status.closest else None,
             "closest_clearance_m": round(status.closest[1], 3) if status.closest else None,
@@ -696,36 +722,37 @@ class Daemon:
         pose_age_s: float,
         sent_s: float,
     ) -> None:
-        assert self._log is not None
         est = self.vehicle.estimate
         diag = output.diagnostics if output is not None else None
         h_min = float(np.min(diag.h)) if diag is not None and diag.h.size else math.nan
-        self._log.write(
-            TickRecord(
-                t_s=timing.wake_s - self._start_s,
-                state=self.memory.state.value,
-                goal_index=self.memory.goal_index,
-                mode=self.vehicle.mode_name(),
-                armed=est.armed,
-                pos_ned_m=est.pos_ned_m,
-                vel_ned_m_s=est.vel_ned_m_s,
-                yaw_rad=est.yaw_rad,
-                pose_age_s=pose_age_s,
-                goal_ned_m=goal.pos_ned_m if goal is not None else np.full(3, math.nan),
-                setpoint=setpoint.value,
-                command=command,
-                v1=diag.v1 if diag is not None else math.nan,
-                h_min_m2=h_min,
-                phase=diag.phase if diag is not None else "",
-                limits_active=(tuple(diag.limits_active) if diag is not None else ())
-                + tuple(clipped),
-                obstacles=snap.obstacles,
-                late_s=timing.late_s,
-                compute_s=sent_s - timing.wake_s,
-                overruns=self.loop.stats.overruns,
-                early_s=timing.early_s,
-            )
+        rec = TickRecord(
+            t_s=timing.wake_s - self._start_s,
+            state=self.memory.state.value,
+            goal_index=self.memory.goal_index,
+            mode=self.vehicle.mode_name(),
+            armed=est.armed,
+            pos_ned_m=est.pos_ned_m,
+            vel_ned_m_s=est.vel_ned_m_s,
+            yaw_rad=est.yaw_rad,
+            pose_age_s=pose_age_s,
+            goal_ned_m=goal.pos_ned_m if goal is not None else np.full(3, math.nan),
+            setpoint=setpoint.value,
+            command=command,
+            v1=diag.v1 if diag is not None else math.nan,
+            h_min_m2=h_min,
+            phase=diag.phase if diag is not None else "",
+            limits_active=(tuple(diag.limits_active) if diag is not None else ())
+            + tuple(clipped),
+            obstacles=snap.obstacles,
+            late_s=timing.late_s,
+            compute_s=sent_s - timing.wake_s,
+            overruns=self.loop.stats.overruns,
+            early_s=timing.early_s,
         )
+        if self._log is not None:
+            self._log.write(rec)
+        if self._flights is not None:
+            self._flights.write(rec)
 
     # -- run and shut down ---------------------------------------------------------------------
 
@@ -759,6 +786,14 @@ class Daemon:
                     f"{exc.strerror or exc}"
                 ) from exc
         try:
+            await self._open_service()
+        except BaseException:
+            if self._log is not None:
+                self._log.close()
+            self.vehicle.close()
+            self._close_tracks()
+            raise
+        try:
             async with asyncio.TaskGroup() as tg:
                 loop_task = tg.create_task(
                     self.loop.run(self._tick, self._halt), name="control-loop"
@@ -767,11 +802,13 @@ class Daemon:
                     watch = tg.create_task(_relay(stop, self._halt), name="stop-watch")
                     loop_task.add_done_callback(lambda _t: watch.cancel())
         finally:
+            self.service.stopping(str(self._fatal) if self._fatal is not None else "stop requested")
             # Also after a crash of the loop: hand the vehicle over before leaving.
             try:
                 await self._goodbye()
             finally:
                 try:
+                    await self._close_service()
                     self._finish()
                 finally:
                     self._close_tracks()
@@ -780,6 +817,85 @@ class Daemon:
                 raise self._fatal
             raise LinkError(str(self._fatal))
         return self.report
+
+    # -- service: systemd notify, status socket, per-flight logs (companion.service) -----------
+
+    async def _open_service(self) -> None:
+        """Start the per-flight logs and the status socket, if configured.
+
+        Raises:
+            CompanionError: the flight-log directory or the status socket cannot be made, or
+                another daemon serves the status socket.
+        """
+        cfg = self.mission.config
+        base = Path(self.mission.path).parent
+        directory = cfg.flight_logs.directory(base)
+        if directory is not None:
+            try:
+                self._flights = FlightRecorder(
+                    directory,
+                    [o.id for o in self._scripted],
+                    max_flights=cfg.flight_logs.max_flights,
+                    max_total_bytes=int(cfg.flight_logs.max_total_mb * 1e6),
+                )
+            except OSError as exc:
+                raise CompanionError(
+                    f"cannot use the flight log directory {directory}: {exc.strerror or exc}"
+                ) from exc
+            logger.info("flight logs in %s (one per flight, at most %d, %g MB)", directory,
+                        cfg.flight_logs.max_flights, cfg.flight_logs.max_total_mb)  # fmt: skip
+        path = status_socket_path(cfg.status_socket, base)
+        if path is not None:
+            server = StatusServer(path, self.status_snapshot)
+            await server.start()
+            self._status_server = server
+        if self.service.enabled:
+            logger.info("systemd notify on; watchdog %s", f"{self.service.notifier.watchdog_s:g} s"
+                        if self.service.notifier.watchdog_s else "off")  # fmt: skip
+
+    async def _close_service(self) -> None:
+        if self._flights is not None:
+            self._flights.end("daemon stopped")
+        server, self._status_server = self._status_server, None
+        if server is not None:
+            await server.close()
+        self.service.notifier.close()
+
+    def _notify_systemd(self, timing: TickTiming, goals: list[Goal] | None, dist: float) -> None:
+        """READY, STATUS and the watchdog, from the tick (`ServiceNotify.on_tick`)."""
+        m = self.memory
+
+        def text() -> str:
+            goal = goals[min(m.goal_index, len(goals) - 1)].pos_ned_m if goals else None
+            return status_text(
+                m.state.value, reason=m.reason, goal_index=m.goal_index,
+                goal_count=len(self.mission.goals),
+                goal_ned_m=tuple(goal.tolist()) if goal is not None else None,
+                distance_m=dist, mode=self.vehicle.mode_name(),
+            )  # fmt: skip
+
+        self.service.on_tick(
+            wake_s=timing.wake_s, late_s=timing.late_s, overruns=self.loop.stats.overruns,
+            detected=self.vehicle.autopilot is not None, state=m.state.value, reason=m.reason,
+            goal_index=m.goal_index, status=text,
+        )  # fmt: skip
+
+    def status_snapshot(self) -> dict[str, Any]:
+        """The status ``companion status`` shows: the telemetry summary of the last tick."""
+        cfg = self.mission.config
+        view = self._view
+        out: dict[str, Any] = {
+            "v": 1, "vehicle_id": cfg.tracks.publish.vehicle_id, "mission": cfg.name,
+            "pid": os.getpid(),
+        }  # fmt: skip
+        if view is None:
+            out["age_s"] = None
+            out["summary"] = {"state": self.memory.state.value, "mode": "", "reason": ""}
+            return out
+        now_s, dist, snap = view
+        out["age_s"] = round(self._clock() - now_s, 3)
+        out["summary"] = self._telemetry(now_s, dist, snap)
+        return out
 
     def _open_tracks(self) -> None:
         """Open the Zenoh track layer and plug it in as (part of) the obstacle source.
@@ -912,9 +1028,10 @@ async def run_daemon(
 ) -> DaemonReport:
     """Run the daemon with signal handling: SIGINT/SIGTERM stop it, SIGUSR1 re-engages.
 
-    The handlers only set flags; the loop sees them at its next tick.
+    The handlers only set flags; the loop sees them at its next tick. Under systemd
+    (``$NOTIFY_SOCKET``) the daemon reports readiness, status and watchdog keep-alives.
     """
-    daemon = Daemon(mission, on_status=on_status)
+    daemon = Daemon(mission, on_status=on_status, notifier=Notifier.from_env())
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     installed: list[signal.Signals] = []

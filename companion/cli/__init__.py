@@ -7,11 +7,11 @@ argparse sub-parser whose ``handler`` default is a function ``(args) -> int`` (t
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from collections.abc import Sequence
 
 from companion import __version__
+from companion.cli.logs import configure_logging
 from companion.errors import CompanionError
 
 
@@ -22,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     import companion.cli.plot as plot_cmd
     import companion.cli.run as run_cmd
     import companion.cli.sim as sim_cmd
+    import companion.cli.status as status_cmd
+    import companion.cli.validate as validate_cmd
 
     parser = argparse.ArgumentParser(
         prog="companion",
@@ -32,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (sim_cmd, run_cmd, demo_cmd, plot_cmd):
+    for module in (sim_cmd, run_cmd, demo_cmd, plot_cmd, validate_cmd, status_cmd):
         module.register(sub)
     return parser
 
@@ -41,8 +43,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``companion`` console script; returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(int(args.verbose), 2)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # Commands that read a mission (run) reconfigure this with its log level and format.
+    configure_logging(verbose=int(args.verbose))
     try:
         code: int = args.handler(args)
     except CompanionError as exc:

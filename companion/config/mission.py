@@ -21,6 +21,7 @@ from pydantic import Field, field_validator, model_validator
 from companion.config import Strict, read_yaml, validate
 from companion.config.controller import ControllerConfig
 from companion.config.scenario import LimitsConfig, ObstacleConfig, ScenarioConfig, load_scenario
+from companion.config.service import FlightLogsConfig, LogConfig
 from companion.config.tracks import TracksConfig, ZenohConfig
 from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
@@ -238,6 +239,13 @@ class MissionConfig(Strict):
     )
     zenoh: ZenohConfig = ZenohConfig()
     tracks: TracksConfig = TracksConfig()
+    # Running as a service (companion/config/service.py).
+    log: LogConfig = LogConfig()
+    flight_logs: FlightLogsConfig = FlightLogsConfig()
+    status_socket: str | None = Field(
+        default=None,
+        description="status socket path; null: $RUNTIME_DIRECTORY/status.sock under systemd",
+    )
 
 
 def _resolve(base: Path, path: str) -> Path:

@@ -45,6 +45,7 @@ from companion.tracks.source import TrackSource
 from companion.tracks.table import TrackTable
 
 __all__ = [
+    "TelemetryReader",
     "TelemetryValue",
     "TrackLayer",
     "TrackPublisher",
@@ -53,6 +54,7 @@ __all__ = [
     "build_zenoh_config",
     "open_session",
     "open_track_layer",
+    "status_session_config",
 ]
 
 _log = logging.getLogger(__name__)
@@ -567,3 +569,76 @@ def open_track_layer(
         session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
         raise
     return TrackLayer(session, table, subscriber, own, source, keys)
+
+
+class TelemetryReader:
+    """Receives a vehicle's telemetry summaries (``companion status`` over Zenoh).
+
+    Opens its own session, subscribes to ``<prefix>/@v1/vehicles/<vehicle_id>/telemetry`` and
+    keeps the newest payload; `wait_newer` blocks the calling thread (not an event loop).
+
+    Args:
+        cfg: How to open the session (no listener: see `status_session_config`).
+        keys: The key space.
+        vehicle_id: Whose telemetry.
+
+    Raises:
+        ConfigError: the configuration is invalid.
+        LinkError: the session cannot be opened.
+    """
+
+    def __init__(self, cfg: ZenohConfig, keys: KeySpace, vehicle_id: str) -> None:
+        self.key_expr = keys.vehicle_telemetry(vehicle_id)
+        self._cond = threading.Condition()
+        self._payload: bytes | None = None
+        self._count = 0
+        self._session = open_session(cfg)
+        try:
+            self._sub = self._session.declare_subscriber(self.key_expr, self._on_sample)
+        except BaseException:
+            self._session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+            raise
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:  # on a Zenoh thread
+        payload = sample.payload.to_bytes()
+        with self._cond:
+            self._payload = payload
+            self._count += 1
+            self._cond.notify_all()
+
+    def wait_newer(self, seen: int, timeout_s: float) -> tuple[int, bytes] | None:
+        """The newest payload once more than ``seen`` arrived, or None after ``timeout_s``."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._count > seen, timeout_s):
+                return None
+            assert self._payload is not None
+            return self._count, self._payload
+
+    def close(self) -> None:
+        """Undeclare and close the session."""
+        try:
+            self._sub.undeclare()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+        finally:
+            self._session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+
+
+def status_session_config(daemon: ZenohConfig) -> ZenohConfig:
+    """A session that reaches a daemon configured with ``daemon``, without listening itself.
+
+    It connects to the daemon's listen endpoints (a wildcard address becomes loopback: the
+    daemon runs on this board) and to the daemon's own connect endpoints (its router or
+    peers), in peer mode, keeping the daemon's ``config_file`` (TLS settings) and scouting.
+    """
+    wildcard = ("0.0.0.0", "[::]")
+    endpoints: list[str] = []
+    for given in (*daemon.listen_endpoints, *daemon.connect_endpoints):
+        proto, _, rest = given.partition("/")
+        host, sep, port = rest.rpartition(":")
+        ep = f"{proto}/127.0.0.1:{port}" if host in wildcard and sep else given
+        if ep not in endpoints:
+            endpoints.append(ep)
+    return ZenohConfig.model_validate({
+        "mode": "peer", "listen_endpoints": [], "connect_endpoints": endpoints,
+        "multicast_scouting": daemon.multicast_scouting,
+        "config_file": str(daemon.config_file) if daemon.config_file is not None else None,
+    })  # fmt: skip

@@ -42,3 +42,31 @@ def test_one_record_per_key_and_interval_then_a_count_of_the_suppressed(
 def test_a_negative_interval_is_refused() -> None:
     with pytest.raises(ValueError, match="interval_s"):
         RateLimitedLogger(logging.getLogger("t"), interval_s=-1.0)
+
+
+def test_the_repeat_filter_passes_a_burst_of_identical_records_then_counts_the_rest() -> None:
+    from companion.ratelimit import RepeatFilter
+
+    clock = FakeClock()
+    flt = RepeatFilter(interval_s=10.0, burst=2, clock=clock)
+
+    def record(msg: str, *args: object, level: int = logging.WARNING) -> logging.LogRecord:
+        return logging.LogRecord("t.rf", level, __file__, 1, msg, args, None)
+
+    passed = [flt.filter(record("link %s lost", "tcp")) for _ in range(5)]
+    assert passed == [True, True, False, False, False]
+    assert flt.filter(record("link %s lost", "udp"))  # another text is another key
+    assert flt.filter(record("link %s lost", "tcp", level=logging.ERROR))  # so is another level
+    clock.t_s = 10.0
+    again = record("link %s lost", "tcp")
+    assert flt.filter(again)
+    assert again.getMessage() == "link tcp lost (3 identical suppressed)"
+    assert flt.filter(record("link %s lost", "tcp"))
+    assert not flt.filter(record("link %s lost", "tcp"))
+
+
+def test_a_burst_below_one_is_refused() -> None:
+    from companion.ratelimit import RateLimiter
+
+    with pytest.raises(ValueError, match="burst"):
+        RateLimiter(1.0, burst=0)

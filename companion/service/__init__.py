@@ -1,0 +1,1 @@
+"""Running as a service on the companion board: systemd notify and watchdog, status, logs."""
