@@ -29,6 +29,7 @@ async def flight(
     law: Callable[[Any], Any] | None = None,
     url: Callable[[ThreadedMockVehicle], str] | None = None,
     on_status: Callable[[Any], None] | None = None,
+    daemon_options: dict[str, Any] | None = None,
 ) -> AsyncIterator[tuple[ThreadedMockVehicle, Daemon]]:
     """A mock of ``scenario`` and a daemon flying it (the demo's mission: ``engagement: auto``).
 
@@ -40,6 +41,7 @@ async def flight(
         law: Wraps the mission's law (fault injection).
         url: The daemon's connection URL for the started mock (default: udpout to its port).
         on_status: The daemon's status callback.
+        daemon_options: More `Daemon` keyword arguments (``notifier``, ``obstacles``...).
     """
     path = CONFIGS / f"{scenario}.yaml"
     vehicle = ThreadedMockVehicle(mock_config(path, autopilot, **(mock or {})))
@@ -54,6 +56,7 @@ async def flight(
             m,
             law=law(m.controller.build(mission_limits(m))) if law else None,
             on_status=on_status,
+            **(daemon_options or {}),
         )
         task = asyncio.create_task(daemon.run(), name="daemon")
         yield vehicle, daemon
