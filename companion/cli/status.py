@@ -4,12 +4,13 @@ State, autopilot mode, goal, distance to it and the closest obstacle, from the d
 telemetry. Where it comes from:
 
 * ``--socket PATH``: the daemon's local status socket;
-* ``--zenoh``, or a mission (``-c``, ``$BLF_MISSION``, else ``/etc/blf-companion/mission.yaml``
-  if present) whose obstacles come over Zenoh: its telemetry on
+* the local status socket if it exists: the mission's ``status_socket`` (mission from ``-c``,
+  ``$BLF_MISSION``, else ``/etc/blf-companion/mission.yaml`` if present), else
+  ``$BLF_STATUS_SOCKET``, else ``/run/blf-companion/status.sock`` (the unit's runtime dir);
+* ``--zenoh``, or else a mission whose obstacles come over Zenoh: the daemon's telemetry on
   ``<prefix>/@v1/vehicles/<id>/telemetry``, read through a session that connects to the
-  daemon's endpoints (works from another machine on the vehicle's network too);
-* otherwise the local status socket: the mission's ``status_socket``, else
-  ``$BLF_STATUS_SOCKET``, else ``/run/blf-companion/status.sock`` (the unit's runtime dir).
+  daemon's endpoints or router (from another machine on the vehicle's network too;
+  ``--zenoh-config`` gives this session its own Zenoh file, e.g. its TLS certificate).
 
 ``--watch`` prints a line per new status until interrupted. Exit code 0 with a status, 2 when
 there is none (no daemon, or it does not answer: a stalled daemon answers nothing).
@@ -84,12 +85,14 @@ def _socket_source(path: Path, timeout_s: float, watch: bool) -> Iterator[dict[s
         yield read_status_socket(path, timeout_s)
 
 
-def _zenoh_source(mission: Mission, vehicle_id: str | None, timeout_s: float | None,
-                  watch: bool) -> tuple[Iterator[dict[str, Any]], str]:  # fmt: skip
+def _zenoh_source(
+    mission: Mission, args: argparse.Namespace
+) -> tuple[Iterator[dict[str, Any]], str]:
     from companion.tracks.zenoh_io import TelemetryReader, status_session_config
 
     cfg = mission.config
-    vid = vehicle_id or cfg.tracks.publish.vehicle_id
+    vid = args.vehicle_id or cfg.tracks.publish.vehicle_id
+    timeout_s, watch = args.timeout, args.watch
     rate = cfg.tracks.publish.telemetry_rate_hz
     if rate <= 0:
         raise CompanionError(
@@ -97,7 +100,8 @@ def _zenoh_source(mission: Mission, vehicle_id: str | None, timeout_s: float | N
             "telemetry; use its status socket (--socket)"
         )
     wait = timeout_s if timeout_s is not None else max(2.0, 2.5 / rate)
-    reader = TelemetryReader(status_session_config(cfg.zenoh), cfg.tracks.key_space(), vid)
+    session = status_session_config(cfg.zenoh, args.zenoh_config)
+    reader = TelemetryReader(session, cfg.tracks.key_space(), vid)
 
     def items() -> Iterator[dict[str, Any]]:
         seen = 0
@@ -132,21 +136,19 @@ def handler(args: argparse.Namespace) -> int:
         items, source = _socket_source(path, args.timeout or 2.0, args.watch), str(path)
     else:
         mission = _mission(args)
-        use_zenoh = args.zenoh or (
-            mission is not None and mission.config.obstacles_from != "scripted"
+        configured = (
+            status_socket_path(mission.config.status_socket, Path(mission.path).parent)
+            if mission is not None
+            else None
         )
-        if use_zenoh:
+        env = os.environ.get(SOCKET_ENV)
+        path = configured or (Path(env) if env else DEFAULT_SOCKET)
+        zenoh_on = mission is not None and mission.config.obstacles_from != "scripted"
+        if args.zenoh or (zenoh_on and not path.exists()):
             if mission is None:
                 raise CompanionError("--zenoh needs the daemon's mission (-c or $BLF_MISSION)")
-            items, source = _zenoh_source(mission, args.vehicle_id, args.timeout, args.watch)
+            items, source = _zenoh_source(mission, args)
         else:
-            configured = (
-                status_socket_path(mission.config.status_socket, Path(mission.path).parent)
-                if mission is not None
-                else None
-            )
-            env = os.environ.get(SOCKET_ENV)
-            path = configured or (Path(env) if env else DEFAULT_SOCKET)
             items, source = _socket_source(path, args.timeout or 2.0, args.watch), str(path)
     show: Callable[[dict[str, Any]], str] = (
         (lambda st: json.dumps({**st, "source": source}))
@@ -169,6 +171,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("-c", "--config", help="the daemon's mission file (default $BLF_MISSION)")
     p.add_argument("--socket", help="read the daemon's status socket at this path")
     p.add_argument("--zenoh", action="store_true", help="read its telemetry over Zenoh")
+    p.add_argument("--zenoh-config", metavar="JSON5",
+                   help="Zenoh config of this session (e.g. a ground-station certificate)")
     p.add_argument("--vehicle-id", help="whose telemetry (default: tracks.publish.vehicle_id)")
     p.add_argument("--timeout", type=float, help="seconds to wait for an answer")
     p.add_argument("--json", action="store_true", help="one JSON object per status")

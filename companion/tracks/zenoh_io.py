@@ -622,12 +622,15 @@ class TelemetryReader:
             self._session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
 
 
-def status_session_config(daemon: ZenohConfig) -> ZenohConfig:
+def status_session_config(daemon: ZenohConfig, config_file: str | None = None) -> ZenohConfig:
     """A session that reaches a daemon configured with ``daemon``, without listening itself.
 
     It connects to the daemon's listen endpoints (a wildcard address becomes loopback: the
     daemon runs on this board) and to the daemon's own connect endpoints (its router or
-    peers), in peer mode, keeping the daemon's ``config_file`` (TLS settings) and scouting.
+    peers), as a client if the daemon is one, else as a peer. With a Zenoh config file (the
+    daemon's, or ``config_file``: e.g. a ground-station certificate the router lets read
+    telemetry), the file keeps everything the mission's section leaves unsaid; the session
+    never listens either way.
     """
     wildcard = ("0.0.0.0", "[::]")
     endpoints: list[str] = []
@@ -637,8 +640,15 @@ def status_session_config(daemon: ZenohConfig) -> ZenohConfig:
         ep = f"{proto}/127.0.0.1:{port}" if host in wildcard and sep else given
         if ep not in endpoints:
             endpoints.append(ep)
-    return ZenohConfig.model_validate({
-        "mode": "peer", "listen_endpoints": [], "connect_endpoints": endpoints,
-        "multicast_scouting": daemon.multicast_scouting,
-        "config_file": str(daemon.config_file) if daemon.config_file is not None else None,
-    })  # fmt: skip
+    file = config_file if config_file is not None else daemon.config_file
+    explicit = daemon.model_fields_set
+    data: dict[str, Any] = {"listen_endpoints": []}
+    if file is not None:
+        data["config_file"] = str(file)
+    if file is None or "mode" in explicit:
+        data["mode"] = "client" if daemon.mode == "client" else "peer"
+    if file is None or endpoints:
+        data["connect_endpoints"] = endpoints
+    if file is None or "multicast_scouting" in explicit:
+        data["multicast_scouting"] = daemon.multicast_scouting
+    return ZenohConfig.model_validate(data)

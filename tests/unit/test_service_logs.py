@@ -223,3 +223,26 @@ def test_identical_repeats_are_rate_limited_on_the_handler(tmp_path: Path) -> No
 def test_journal_formatter_wraps_any_formatter() -> None:
     rec = logging.LogRecord("x", logging.DEBUG, __file__, 1, "a\nb", None, None)
     assert JournalFormatter(logging.Formatter("%(message)s")).format(rec) == "<7>a\n<7>b"
+
+
+def test_the_status_session_reaches_the_daemon_and_never_listens(tmp_path: Path) -> None:
+    from companion.config.tracks import ZenohConfig
+    from companion.tracks.zenoh_io import status_session_config
+
+    peer = ZenohConfig(
+        listen_endpoints=("tcp/0.0.0.0:7447",),
+        connect_endpoints=("tcp/127.0.0.2:7447",),
+        multicast_scouting=False,
+    )
+    s = status_session_config(peer)
+    assert s.listen_endpoints == () and s.mode == "peer" and not s.multicast_scouting
+    assert s.connect_endpoints == ("tcp/127.0.0.1:7447", "tcp/127.0.0.2:7447")
+    # A daemon whose Zenoh file holds mode, router and TLS: the file keeps them; only the
+    # listener is turned off.
+    file = tmp_path / "daemon.json5"
+    file.write_text('{mode: "client", connect: {endpoints: ["tls/127.0.0.1:7447"]}}')
+    s = status_session_config(ZenohConfig(config_file=file))
+    assert s.overrides() == {"listen/endpoints": []}
+    own = tmp_path / "gcs.json5"
+    own.write_text("{}")
+    assert status_session_config(ZenohConfig(config_file=file), str(own)).config_file == own
