@@ -39,8 +39,6 @@ from companion.config.mission import Mission
 from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.daemon.geometry import (
-    BoxFence,
-    CylinderFence,
     Geodetic,
     Geofence,
     closest_clearance,
@@ -165,11 +163,7 @@ class DaemonReport:
 
 def _fence(mission: Mission) -> Geofence | None:
     g = mission.config.geofence
-    if g is None:
-        return None
-    if g.type == "box":
-        return BoxFence(g.min_ned_m, g.max_ned_m)
-    return CylinderFence(g.center_ne_m, g.radius_m, g.min_height_m, g.max_height_m)
+    return g.build() if g is not None else None
 
 
 def mission_limits(mission: Mission) -> VehicleLimits:
@@ -863,6 +857,8 @@ class Daemon:
 
     def _notify_systemd(self, timing: TickTiming, goals: list[Goal] | None, dist: float) -> None:
         """READY, STATUS and the watchdog, from the tick (`ServiceNotify.on_tick`)."""
+        if not self.service.enabled:
+            return
         m = self.memory
 
         def text() -> str:

@@ -26,7 +26,6 @@ import numpy as np
 
 from companion.config.mission import Mission
 from companion.config.scenario import ObstacleConfig, ScenarioConfig, StaticMotion
-from companion.daemon.geometry import BoxFence, CylinderFence, Geofence
 from companion.errors import ConfigError
 
 __all__ = ["check_mission", "mission_problems", "scenario_problems"]
@@ -54,15 +53,6 @@ def _static_zone_problems(
     return out
 
 
-def _fence(mission: Mission) -> Geofence | None:
-    g = mission.config.geofence
-    if g is None:
-        return None
-    if g.type == "box":
-        return BoxFence(g.min_ned_m, g.max_ned_m)
-    return CylinderFence(g.center_ne_m, g.radius_m, g.min_height_m, g.max_height_m)
-
-
 def mission_problems(mission: Mission) -> Problems:
     """Everything wrong with a schema-valid mission (empty: it can be flown)."""
     cfg = mission.config
@@ -75,7 +65,7 @@ def mission_problems(mission: Mission) -> Problems:
         obstacles += [(f"scenario obstacles[{k}]", o)
                       for k, o in enumerate(mission.scenario.obstacles)]  # fmt: skip
     obstacles += [(f"obstacles[{k}]", o) for k, o in enumerate(cfg.obstacles)]
-    fence = _fence(mission)
+    fence = cfg.geofence.build() if cfg.geofence is not None else None
     for k, goal in enumerate(mission.goals):
         if goal.pos_ned_m is None:
             continue  # geodetic: needs the vehicle's origin
@@ -84,12 +74,9 @@ def mission_problems(mission: Mission) -> Problems:
         if fence is not None and not fence.contains(np.asarray(goal.pos_ned_m, dtype=float)):
             out.append((where, f"the goal {tuple(goal.pos_ned_m)} is outside the geofence "
                         f"({cfg.geofence.type if cfg.geofence else ''})"))  # fmt: skip
-    g = cfg.geofence
-    if g is not None:
-        ceiling = g.max_height_m if g.type == "cylinder" else -g.min_ned_m[2]
-        if cfg.takeoff_height_m > ceiling:
-            out.append(("takeoff_height_m", f"{cfg.takeoff_height_m:g} m is above the "
-                        f"geofence's ceiling ({ceiling:g} m above home)"))  # fmt: skip
+    if cfg.geofence is not None and cfg.takeoff_height_m > cfg.geofence.ceiling_m:
+        out.append(("takeoff_height_m", f"{cfg.takeoff_height_m:g} m is above the geofence's "
+                    f"ceiling ({cfg.geofence.ceiling_m:g} m above home)"))  # fmt: skip
     pose_period = 1.0 / cfg.control.pose_rate_hz
     if cfg.failsafe.pose_timeout_s < 2.0 * pose_period:
         out.append(("failsafe.pose_timeout_s", f"{cfg.failsafe.pose_timeout_s:g} s is shorter "

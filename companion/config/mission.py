@@ -23,6 +23,7 @@ from companion.config.controller import ControllerConfig
 from companion.config.scenario import LimitsConfig, ObstacleConfig, ScenarioConfig, load_scenario
 from companion.config.service import FlightLogsConfig, LogConfig
 from companion.config.tracks import TracksConfig, ZenohConfig
+from companion.daemon.geometry import BoxFence, CylinderFence
 from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
 from companion.loop import MAX_EARLY_FRACTION
@@ -183,6 +184,15 @@ class BoxFenceConfig(Strict):
             raise ValueError("min_ned_m must be below max_ned_m on every axis")
         return self
 
+    def build(self) -> BoxFence:
+        """The pure fence."""
+        return BoxFence(self.min_ned_m, self.max_ned_m)
+
+    @property
+    def ceiling_m(self) -> float:
+        """The highest height above home inside the fence."""
+        return -self.min_ned_m[2]
+
 
 class CylinderFenceConfig(Strict):
     """A vertical cylinder between two heights above home."""
@@ -198,6 +208,15 @@ class CylinderFenceConfig(Strict):
         if self.min_height_m >= self.max_height_m:
             raise ValueError("min_height_m must be below max_height_m")
         return self
+
+    def build(self) -> CylinderFence:
+        """The pure fence."""
+        return CylinderFence(self.center_ne_m, self.radius_m, self.min_height_m, self.max_height_m)
+
+    @property
+    def ceiling_m(self) -> float:
+        """The highest height above home inside the fence."""
+        return self.max_height_m
 
 
 GeofenceConfig = Annotated[BoxFenceConfig | CylinderFenceConfig, Field(discriminator="type")]
