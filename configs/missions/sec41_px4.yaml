@@ -38,4 +38,10 @@ failsafe:
             geofence: rtl, overrun: hold, obstacles_stale: hold}
   on_stop: hold
 geofence: {type: cylinder, center_ne_m: [0, 0], radius_m: 30, min_height_m: -1, max_height_m: 20}
-flight_log: out/sec41_px4.csv
+flight_log: out/sec41_px4.csv       # the whole run, tick by tick (null on a board: use flight_logs)
+flight_logs:                        # one CSV per flight (arming to disarming), oldest deleted
+  dir: null                         # null: $LOGS_DIRECTORY under systemd, else off
+  max_flights: 100
+  max_total_mb: 500
+log: {level: info, format: text}    # format json: one JSON object a line ($BLF_LOG_LEVEL, $BLF_LOG_FORMAT)
+status_socket: null                 # companion status; null: $RUNTIME_DIRECTORY/status.sock under systemd

@@ -107,3 +107,11 @@ def test_the_exposure_score_stays_low(analyze: str) -> None:
         pytest.skip(f"this systemd-analyze has no offline security check: {proc.stderr[:200]}")
     assert float(m.group(1)) <= 2.5, proc.stdout
 
+
+
+def test_the_example_environment_names_only_variables_the_daemon_reads() -> None:
+    from companion.config.overrides import ENV_FIELDS, MISSION_ENV
+
+    example = UNIT.with_name("environment.example").read_text(encoding="utf-8")
+    names = re.findall(r"^#?(BLF_[A-Z_]+)=", example, flags=re.MULTILINE)
+    assert sorted(names) == sorted([MISSION_ENV, *ENV_FIELDS])
