@@ -70,8 +70,10 @@ def test_status_follows_a_flight_and_the_flight_gets_its_own_log(tmp_path: Path)
             if not seen or seen[-1] != s["state"]:
                 seen.append(s["state"])
             if s["state"] == "arrived" and math.isnan(arrived_distance):
+                # Horizontal only: `arrived` hands over to LAND, which descends at once, and a
+                # status call takes most of a second (mostly imports).
                 goal = vehicle.report()["goal"]["pos_ned_m"]
-                arrived_distance = math.dist(vehicle.truth().pos_ned_m, goal)
+                arrived_distance = math.dist(vehicle.truth().pos_ned_m[:2], goal[:2])
             if not vehicle.armed() and "arrived" in seen:
                 break
         text = status("--socket", str(sock))
@@ -87,7 +89,7 @@ def test_status_follows_a_flight_and_the_flight_gets_its_own_log(tmp_path: Path)
     # The state changed under our eyes: flying, then handed to the autopilot at the goal.
     assert "navigating" in seen and seen[-1] == "arrived", seen
     assert seen.index("navigating") < seen.index("arrived")
-    assert arrived_distance < 0.5  # by the mock's truth, the vehicle was at the goal
+    assert arrived_distance < 0.5  # by the mock's truth, the vehicle was over the goal
     assert status("--socket", str(sock)).returncode == 2  # the daemon is gone, and says so
     # One flight, arm to disarm, in its own file; its summary line in the journal.
     (flight_log,) = logs.glob("flight-00001-*.csv")
