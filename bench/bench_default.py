@@ -1,16 +1,14 @@
 """Median microseconds per evaluation of the default law (holonomic BLF + lag-aware CBF filter).
 
-For each obstacle count m the law is timed four ways: the compiled kernel (the default,
-`SafetyParams.compiled`, `companion/control/kernel.py`), and the Python reference with its
-forced pure-Python scalar path, its forced numpy path, and its automatic choice (numpy from
-`HolonomicParams.numpy_min_obstacles` / `SafetyParams.numpy_min_obstacles` on). The time to
-load (or, in a fresh install, compile) the kernel is printed once.
+For each obstacle count m the law (`companion/control/kernel.py`) is timed on both backends, side
+by side in one run: ``compiled`` (numba) and ``python`` (the same functions, not compiled). The
+time to load (or, in a fresh install, compile) the compiled kernel is printed once.
 
 Obstacles are scattered 2-12 m around the vehicle for m <= 10 and at the same density for larger m
 (shell radius 12 (m/10)^(1/3) m); the vehicle moves at 1.6 m/s. Time is process CPU time (the
 machine is shared), median of 15 batches; with ``--repeat K`` every cell is measured K times and
-keeps its lowest median. The ``target`` column is the issue's budget (10 us for m <= 10, 100 us for
-m = 1000), met by the ``compiled`` column.
+keeps its lowest median. The ``target`` column is the budget of the compiled backend (10 us for
+m <= 10, 100 us for m = 1000).
 
 Usage: .venv/bin/python bench/bench_default.py [--m 1,3,10,100,1000] [--repeat K] [--json]
 """
@@ -29,9 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion.control import kernel
-from companion.control.base import VehicleLimits
-from companion.control.holonomic import HolonomicBLF, HolonomicParams
-from companion.control.safety import SafetyFilter, SafetyParams
+from companion.control.safety import DefaultLaw
 from companion.types import Goal, Obstacles, VehicleState, vec3
 
 
@@ -53,19 +49,14 @@ def _case(m: int, seed: int = 0) -> tuple[VehicleState, Obstacles, Goal]:
     return state, obs, Goal(vec3(8.0, 3.0, -1.0), 0.0)
 
 
-def _law(threshold: int, *, compiled: bool = False) -> SafetyFilter:  # type: ignore[type-arg]
-    lim = VehicleLimits()
-    law: SafetyFilter = SafetyFilter(  # type: ignore[type-arg]
-        HolonomicBLF(HolonomicParams(numpy_min_obstacles=threshold), lim),
-        SafetyParams(numpy_min_obstacles=threshold, compiled=compiled),
-        lim,
-    )
-    if compiled and law.backend != "compiled":
-        raise SystemExit("numba is not importable: the compiled kernel cannot be measured")
+def _law(backend: str) -> DefaultLaw:
+    law = DefaultLaw(backend=backend)
+    if law.backend != backend:
+        raise SystemExit(f"backend {backend} is not available here")
     return law
 
 
-def median_us(law: SafetyFilter, m: int, batches: int = 15) -> float:  # type: ignore[type-arg]
+def median_us(law: DefaultLaw, m: int, batches: int = 15) -> float:
     state, obs, goal = _case(m)
     mem = law.initial_memory(state, goal)
     # At least 50 calls per batch: with 20 a batch at m = 1000 lasted 2 ms, short enough for a
@@ -95,42 +86,36 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=1, help="measure K times, keep the lowest")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    auto = HolonomicParams().numpy_min_obstacles
     t0 = time.perf_counter()
-    kernel.load_kernel()
+    if kernel.load_compiled() is None:
+        raise SystemExit("numba is not importable: install blf-companion[fast]")
     load_s = time.perf_counter() - t0
     rows = []
     for m in (int(x) for x in args.m.split(",")):
-        compiled = min(median_us(_law(auto, compiled=True), m) for _ in range(args.repeat))
-        scalar = min(median_us(_law(10**9), m) for _ in range(args.repeat))
-        vector = min(median_us(_law(1), m) for _ in range(args.repeat))
-        chosen = min(median_us(_law(auto), m) for _ in range(args.repeat))
+        best = {"compiled": float("inf"), "python": float("inf")}
+        for _ in range(args.repeat):
+            for backend in ("compiled", "python"):  # interleaved: a busy spell hits both
+                best[backend] = min(best[backend], median_us(_law(backend), m))
         rows.append(
             {
                 "m": m,
-                "compiled_us": round(compiled, 2),
-                "python_path": "numpy" if m >= auto else "scalar",
-                "scalar_us": round(scalar, 2),
-                "numpy_us": round(vector, 2),
-                "auto_us": round(chosen, 2),
+                "compiled_us": round(best["compiled"], 2),
+                "python_us": round(best["python"], 2),
                 "target_us": _target_us(m),
             }
         )
     if args.json:
-        out = {"numpy_min_obstacles": auto, "kernel_load_s": round(load_s, 3), "rows": rows}
-        print(json.dumps(out, indent=2))
+        print(json.dumps({"kernel_load_s": round(load_s, 3), "rows": rows}, indent=2))
         return 0
     print("default law (holonomic + CBF filter), median us per evaluation")
-    print(f"kernel load/compile: {load_s:.2f} s; Python reference: numpy from m={auto}")
-    print(
-        f"{'m':>6} {'compiled us':>12} {'target':>7} {'py path':>8} {'py scalar':>10}"
-        f" {'py numpy':>10} {'py auto':>10}"
-    )
+    print(f"compiled kernel load/compile: {load_s:.2f} s")
+    print(f"{'m':>6} {'compiled us':>12} {'target':>7} {'python us':>10} {'ratio':>6}")
     for r in rows:
         target = "" if r["target_us"] is None else f"{r['target_us']:.0f}"
+        ratio = r["python_us"] / r["compiled_us"]
         print(
-            f"{r['m']:>6} {r['compiled_us']:>12.2f} {target:>7} {r['python_path']:>8}"
-            f" {r['scalar_us']:>10.2f} {r['numpy_us']:>10.2f} {r['auto_us']:>10.2f}"
+            f"{r['m']:>6} {r['compiled_us']:>12.2f} {target:>7} {r['python_us']:>10.2f}"
+            f" {ratio:>6.1f}"
         )
     return 0
 

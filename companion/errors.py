@@ -24,3 +24,7 @@ class ConfigError(CompanionError, ValueError):
 
 class LinkError(CompanionError, ConnectionError):
     """A MAVLink or Zenoh link could not be opened or was lost."""
+
+
+class DependencyError(CompanionError, ImportError):
+    """An optional dependency that the configuration asks for is not installed."""

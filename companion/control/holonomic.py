@@ -51,17 +51,20 @@ Defined behaviour at the edges (the paper is silent):
       At the exact centre the direction falls back to centre -> goal, then North.
     * Non-finite or negative-radius input: hover, phase ``invalid_input``. Any non-finite
       intermediate result: hover, phase ``numeric_fallback``. The command is always finite.
+
+The arithmetic is `companion.control.kernel` (shared with the default law, which adds the
+safety filter): `KernelLaw` converts the inputs for it and its outputs back.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from companion.control import kernel
 from companion.control.base import MAX_ABS_INPUT, VehicleLimits, check_params
 from companion.types import (
     ControlOutput,
@@ -72,8 +75,6 @@ from companion.types import (
     VehicleState,
     VelocityCommand,
 )
-
-_TINY = 1e-12  # |dV/dp| below this is treated as zero (m); far below any physical scale.
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,9 +102,6 @@ class HolonomicParams:
             unchanged) added near saddles of V; 0 disables the side-step.
         saddle_ratio: The side-step fades in linearly as |grad V| / (|attraction| +
             |repulsion|) falls below this ratio (1 = no cancellation, 0 = a saddle).
-        numpy_min_obstacles: From this many obstacles on, the vectorised numpy path is used;
-            below it pure-Python scalar math is faster (numpy call overhead dominates; the
-            crossover was measured with bench/bench_default.py).
     """
 
     c1: float = 1.0
@@ -120,7 +118,6 @@ class HolonomicParams:
     yaw_travel_speed_m_s: float = 0.5
     saddle_side_speed_m_s: float = 0.5
     saddle_ratio: float = 0.2
-    numpy_min_obstacles: int = 30
 
     def __post_init__(self) -> None:
         check_params(
@@ -147,269 +144,14 @@ class HolonomicMemory:
     captured: bool = False
 
 
-class FieldResult(NamedTuple):
-    """The BLF field at one point, plain floats (a NamedTuple: cheap to build per tick).
-
-    Attributes:
-        v1: Value of V.
-        grad: dV/dp, shape-3 tuple.
-        s_obst: S = sum_i dV/do_i . eta_i (rate of change of V due to obstacle motion).
-        h: h_i per obstacle, m^2 (a list on the scalar path, an array on the numpy path).
-        floored: True if any goal clearance used its floor (obstacle near or over the goal).
-        deepest: Index of the most penetrated zone (min h_i / R_i^2) if any h_i <= 0, else -1.
-        attract: The goal term's share of the gradient, 2 c1 (p - g).
-    """
-
-    v1: float
-    grad: tuple[float, float, float]
-    s_obst: float
-    h: list[float] | FloatArray
-    floored: bool
-    deepest: int
-    attract: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-
-_ONES3 = np.ones(3)
-
-
-def rowdot(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Row-wise dot products of two (m, 3) arrays (faster than einsum for this shape)."""
-    out: FloatArray = (a * b) @ _ONES3
-    return out
-
-
 _CAPTURED = HolonomicMemory(captured=True)
 _FREE = HolonomicMemory(captured=False)
-_NO_LIMITS: frozenset[str] = frozenset()
-
-
-def wrap_angle_rad(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def blf_field_scalar(
-    p: list[float],
-    g: list[float],
-    obst_pos: list[float],
-    obst_vel: list[float],
-    radius: list[float],
-    *,
-    params: HolonomicParams,
-) -> FieldResult:
-    """Evaluate V, dV/dp and S with pure-Python floats (fast for a few obstacles).
-
-    Args:
-        p: Vehicle position NED, m.
-        g: Goal position NED, m.
-        obst_pos: Obstacle centres NED, m, flat: (x0, y0, z0, x1, ...).
-        obst_vel: Obstacle velocities NED, m/s, flat like ``obst_pos``.
-        radius: Zone radii, m.
-        params: Law parameters (c1, c2, goal margin).
-
-    Returns:
-        The field; ``deepest >= 0`` means the vehicle is inside a zone and the gradient
-        terms are not meaningful.
-    """
-    c1, c2, margin = params.c1, params.c2, params.goal_margin_m
-    px, py, pz = p
-    gx0, gy0, gz0 = g
-    ex, ey, ez = px - gx0, py - gy0, pz - gz0
-    gx, gy, gz = 2.0 * c1 * ex, 2.0 * c1 * ey, 2.0 * c1 * ez
-    attract = (gx, gy, gz)
-    bsum = 0.0  # sum of L_i^2
-    s_obst = 0.0  # S / (2 c2)
-    hs: list[float] = []
-    floored = False
-    deepest = -1
-    worst = math.inf
-    log = math.log
-    j = 0
-    for i, r in enumerate(radius):
-        ox, oy, oz = obst_pos[j], obst_pos[j + 1], obst_pos[j + 2]
-        r2 = r * r
-        nx, ny, nz = px - ox, py - oy, pz - oz
-        h = nx * nx + ny * ny + nz * nz - r2
-        hs.append(h)
-        if h <= 0.0:
-            depth = h / r2 if r2 > 0.0 else -math.inf
-            if depth < worst:
-                worst, deepest = depth, i
-            j += 3
-            continue
-        if deepest >= 0:
-            j += 3
-            continue  # inside some zone: only h and the deepest zone matter from here on
-        qx, qy, qz = gx0 - ox, gy0 - oy, gz0 - oz
-        hg = qx * qx + qy * qy + qz * qz - r2
-        hmin = margin * (2.0 * r + margin)  # (r + margin)^2 - r^2
-        ex_, ey_, ez_ = obst_vel[j], obst_vel[j + 1], obst_vel[j + 2]
-        j += 3
-        if hg < hmin or hg <= 0.0:  # hg = 0: a zero-radius obstacle at the goal
-            if hmin <= 0.0:
-                continue  # zero radius and zero margin at the goal: no barrier is definable
-            hg = hmin
-            floored = True
-            kq = 0.0
-        else:
-            kq = (qx * ex_ + qy * ey_ + qz * ez_) / hg
-        lg = log(hg / h)
-        bsum += lg * lg
-        inv_h = 1.0 / h
-        a = lg * inv_h
-        gx -= 2.0 * c2 * a * nx
-        gy -= 2.0 * c2 * a * ny
-        gz -= 2.0 * c2 * a * nz
-        # dV/do_i . eta_i = 2 c2 L_i (n.eta / h - q.eta / hg)  (q.eta term 0 when floored)
-        s_obst += lg * ((nx * ex_ + ny * ey_ + nz * ez_) * inv_h - kq)
-    v1 = c1 * (ex * ex + ey * ey + ez * ez) + 0.5 * c2 * bsum
-    return FieldResult(v1, (gx, gy, gz), 2.0 * c2 * s_obst, hs, floored, deepest, attract)
-
-
-class RowProducts(NamedTuple):
-    """Per-obstacle products shared by the law and the safety filter on the numpy path.
-
-    Attributes:
-        n: p - o_i, shape (m, 3).
-        nn: |n_i|^2, shape (m,).
-        ne: n_i . eta_i, shape (m,).
-    """
-
-    n: FloatArray
-    nn: FloatArray
-    ne: FloatArray
-
-
-def row_products(p: FloatArray, obstacles: Obstacles) -> RowProducts:
-    """Compute the `RowProducts` of position ``p`` against every obstacle."""
-    n = p - obstacles.pos_ned_m
-    return RowProducts(n, rowdot(n, n), rowdot(n, obstacles.vel_ned_m_s))
-
-
-def blf_field_numpy(
-    p: FloatArray,
-    g: FloatArray,
-    obstacles: Obstacles,
-    params: HolonomicParams,
-) -> FieldResult:
-    """Vectorised twin of `blf_field_scalar` (faster for many obstacles); same result.
-
-    The goal-side products use q_i = g - o_i = n_i + (g - p), so |q|^2 and q . eta come from
-    the shared row products and two matrix-vector products instead of new row-wise dots.
-    """
-    c1, c2, margin = params.c1, params.c2, params.goal_margin_m
-    eta, r = obstacles.vel_ned_m_s, obstacles.radius_m
-    r2 = r * r
-    n, nn, ne = row_products(p, obstacles)
-    h = nn - r2
-    e = p - g
-    attract = 2.0 * c1 * e
-    ax, ay, az = attract.tolist()  # one call instead of three index-and-float conversions
-    attract_t = (ax, ay, az)
-    if float(h.min()) <= 0.0:
-        inside = h <= 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            depth = np.where(r2 > 0.0, h / np.where(r2 > 0.0, r2, 1.0), -np.inf)
-        deepest = int(np.argmin(np.where(inside, depth, np.inf)))
-        return FieldResult(math.nan, (0.0, 0.0, 0.0), 0.0, h, False, deepest, attract_t)
-    d = g - p
-    hg = h + 2.0 * (n @ d) + float(d @ d)
-    hmin = margin * (2.0 * r + margin)
-    floor_mask = (hg < hmin) | (hg <= 0.0)  # as the scalar path
-    floored = bool(floor_mask.any())
-    qe = ne + eta @ d
-    usable: npt.NDArray[np.bool_] | None = None
-    if floored:
-        hg = np.where(floor_mask, hmin, hg)
-        qe = np.where(floor_mask, 0.0, qe)
-        if margin <= 0.0:
-            usable = hg > 0.0
-            hg = np.where(usable, hg, 1.0)
-    lg = np.log(hg / h)
-    if usable is not None:
-        lg = np.where(usable, lg, 0.0)
-        floored = bool((floor_mask & usable).any())
-    inv_h = 1.0 / h
-    grad = attract - (2.0 * c2) * ((lg * inv_h) @ n)
-    s_obst = 2.0 * c2 * float(lg @ (ne * inv_h - qe / hg))
-    v1 = c1 * float(e @ e) + 0.5 * c2 * float(lg @ lg)
-    gx, gy, gz = grad.tolist()
-    return FieldResult(
-        v1,
-        (gx, gy, gz),
-        s_obst,
-        h,
-        floored,
-        -1,
-        attract_t,
-    )
-
-
-class Inputs(NamedTuple):
-    """One evaluation's inputs as plain floats, checked finite (output of `prepare_inputs`).
-
-    Attributes:
-        p: Vehicle position NED, m.
-        vel: Measured vehicle velocity NED, m/s.
-        yaw: Vehicle heading, rad.
-        g: Goal position NED, m.
-        goal_yaw: Goal heading, rad.
-        obstacles: The obstacle arrays (used by the numpy paths).
-        obst_pos: Obstacle centres as a flat list x0, y0, z0, x1, ... (None on the numpy path).
-        obst_vel: Obstacle velocities, flat like ``obst_pos`` (None on the numpy path).
-        radius: Radii as a list (None when the numpy path is used).
-    """
-
-    p: list[float]
-    vel: list[float]
-    yaw: float
-    g: list[float]
-    goal_yaw: float
-    obstacles: Obstacles
-    obst_pos: list[float] | None
-    obst_vel: list[float] | None
-    radius: list[float] | None
-
-
-def prepare_inputs(
-    state: VehicleState, obstacles: Obstacles, goal: Goal, lists_below: int
-) -> Inputs | None:
-    """Convert the inputs to floats once and check them; None if any is invalid.
-
-    Invalid means non-finite anywhere or a negative radius. Obstacle lists are made only when
-    ``obstacles.count < lists_below`` (the scalar paths); otherwise numpy checks the arrays.
-    """
-    p = state.pos_ned_m.tolist()
-    vel = state.vel_ned_m_s.tolist()
-    g = goal.pos_ned_m.tolist()
-    yaw, goal_yaw = float(state.yaw_rad), float(goal.yaw_rad)
-    # One comparison of the sum of magnitudes rejects nan, inf and implausibly large values
-    # (whose squares would overflow): `not (x <= bound)` is True for nan.
-    head = p + vel + g
-    if not sum(map(abs, head)) + abs(yaw) + abs(goal_yaw) <= MAX_ABS_INPUT:
-        return None
-    m = obstacles.count
-    if m == 0:
-        return Inputs(p, vel, yaw, g, goal_yaw, obstacles, [], [], [])
-    if m < lists_below:
-        op = obstacles.pos_ned_m.ravel().tolist()
-        ov = obstacles.vel_ned_m_s.ravel().tolist()
-        rad = obstacles.radius_m.tolist()
-        if not sum(map(abs, op)) + sum(map(abs, ov)) + sum(rad) <= MAX_ABS_INPUT * m:
-            return None  # nan, inf or an implausible magnitude (see MAX_ABS_INPUT)
-        if min(rad) < 0.0:
-            return None
-        return Inputs(p, vel, yaw, g, goal_yaw, obstacles, op, ov, rad)
-    # Largest magnitude of each array: rejects nan (max propagates it), inf and implausible
-    # values whose squares would overflow, in three passes.
-    pos_arr, vel_arr, rad_arr = obstacles.pos_ned_m, obstacles.vel_ned_m_s, obstacles.radius_m
-    biggest = max(float(np.abs(pos_arr).max()), float(np.abs(vel_arr).max()),
-                  float(np.abs(rad_arr).max()))  # fmt: skip
-    if not biggest <= MAX_ABS_INPUT:
-        return None
-    if not float(rad_arr.min()) >= 0.0:  # also False for nan
-        return None
-    return Inputs(p, vel, yaw, g, goal_yaw, obstacles, None, None, None)
+_SHAPE3 = (3,)
+#: frozenset of limit names for every bit mask the kernel can return.
+LIMIT_SETS: tuple[frozenset[str], ...] = tuple(
+    frozenset(name for bit, name in enumerate(kernel.LIMIT_NAMES) if mask >> bit & 1)
+    for mask in range(1 << len(kernel.LIMIT_NAMES))
+)
 
 
 def hover_output(count: int, phase: str, yaw_rate_rad_s: float = 0.0) -> ControlOutput:
@@ -422,32 +164,83 @@ def hover_output(count: int, phase: str, yaw_rate_rad_s: float = 0.0) -> Control
     )
 
 
-class HolonomicBLF:
-    """Cartesian gradient flow of the paper's BLF with eq.-(17)-style compensation.
+def check_shapes(state: VehicleState, obstacles: Obstacles, goal: Goal) -> None:
+    """Raise ValueError unless every vector has 3 components and the obstacle arrays agree.
 
-    See the module docstring for the law, its edge cases and the state/inputs/outputs header.
+    The compiled kernel reads without bounds checks, so a bad shape must never reach it.
+    """
+    m = obstacles.count
+    if not (
+        state.pos_ned_m.shape == _SHAPE3
+        and state.vel_ned_m_s.shape == _SHAPE3
+        and goal.pos_ned_m.shape == _SHAPE3
+        and obstacles.pos_ned_m.shape == (m, 3)
+        and obstacles.vel_ned_m_s.shape == (m, 3)
+    ):
+        raise ValueError(
+            "expected 3-vectors and (m, 3) obstacle arrays, got position "
+            f"{state.pos_ned_m.shape}, velocity {state.vel_ned_m_s.shape}, goal "
+            f"{goal.pos_ned_m.shape}, obstacles {obstacles.pos_ned_m.shape} and "
+            f"{obstacles.vel_ned_m_s.shape} for {m} radii"
+        )
+
+
+class KernelLaw:
+    """A law evaluated by `kernel.default_law`: the holonomic BLF, with or without the filter.
+
+    Converts the inputs once per tick (Python lists for the ``python`` backend, float64 arrays
+    for ``compiled``) and the status word back into `ControlOutput`. The parameter vector is
+    built once, and again when a parameter attribute is replaced.
+
+    Attributes:
+        params: Law parameters.
+        limits: Vehicle limits.
+        backend: ``compiled`` or ``python``: what evaluates the law (`kernel.kernel_for`).
     """
 
-    name = "holonomic"
+    name = "kernel"
 
-    def __init__(
-        self, params: HolonomicParams | None = None, limits: VehicleLimits | None = None
-    ) -> None:
-        """Build the law.
+    def __init__(self, params: HolonomicParams, limits: VehicleLimits, backend: str) -> None:
+        self._params = params
+        self._limits = limits
+        self._fn, self.backend = kernel.kernel_for(backend)
+        self._prm: Any = None
+        self._rows: FloatArray = np.empty(0)  # scratch of the compiled kernel, grown as needed
 
-        Args:
-            params: Law parameters (defaults: `HolonomicParams()`).
-            limits: Vehicle limits used to clip speed and yaw rate (defaults:
-                `VehicleLimits()`).
-        """
-        self.params = params or HolonomicParams()
-        self.limits = limits or VehicleLimits()
+    @property
+    def params(self) -> HolonomicParams:
+        """Law parameters."""
+        return self._params
+
+    @params.setter
+    def params(self, value: HolonomicParams) -> None:
+        self._params = value
+        self._prm = None
+
+    @property
+    def limits(self) -> VehicleLimits:
+        """Vehicle limits."""
+        return self._limits
+
+    @limits.setter
+    def limits(self, value: VehicleLimits) -> None:
+        self._limits = value
+        self._prm = None
+
+    def _pack(self) -> FloatArray:
+        """The parameter vector (`kernel.pack_params`)."""
+        return kernel.pack_params(
+            self._params,
+            law_vmax_m_s=self._limits.max_speed_m_s,
+            law_rmax_rad_s=self._limits.max_yaw_rate_rad_s,
+            max_abs_input=MAX_ABS_INPUT,
+        )
 
     def initial_memory(self, state: VehicleState, goal: Goal) -> HolonomicMemory:
         """Captured if the flight starts within the capture radius."""
         # math.dist scales internally: no overflow for implausible inputs (step rejects them).
         dist = math.dist(state.pos_ned_m.tolist(), goal.pos_ned_m.tolist())
-        return HolonomicMemory(captured=bool(dist < self.params.capture_radius_m))
+        return HolonomicMemory(captured=bool(dist < self._params.capture_radius_m))
 
     def step(
         self,
@@ -457,164 +250,103 @@ class HolonomicBLF:
         goal: Goal,
         dt_s: float,
     ) -> tuple[ControlOutput, HolonomicMemory]:
-        """Evaluate the law once (see `ControlLaw.step`)."""
-        inp = prepare_inputs(state, obstacles, goal, self.params.numpy_min_obstacles)
-        if inp is None:
-            return hover_output(obstacles.count, "invalid_input"), memory
-        cmd, yaw_rate, v1, h, phase, limits, new_memory = self.evaluate(memory, inp)
-        if not (
-            math.isfinite(cmd[0])
-            and math.isfinite(cmd[1])
-            and math.isfinite(cmd[2])
-            and math.isfinite(yaw_rate)
-        ):
-            return hover_output(obstacles.count, "numeric_fallback"), memory
-        out = ControlOutput(
-            VelocityCommand(np.array(cmd), yaw_rate),
-            Diagnostics(
-                v1=v1, h=np.asarray(h, dtype=np.float64), phase=phase, limits_active=limits
-            ),
-        )
-        return out, new_memory
+        """Evaluate the law once (see `ControlLaw.step`).
 
-    def evaluate(
-        self, memory: HolonomicMemory, inp: Inputs
-    ) -> tuple[
-        list[float], float, float, list[float] | FloatArray, str, frozenset[str], HolonomicMemory
-    ]:
-        """Float-level core of `step` (inputs from `prepare_inputs`).
-
-        Returns:
-            (velocity NED list, yaw rate, V, h, phase, limits active, next memory).
+        Raises:
+            ValueError: A vector without 3 components or obstacle arrays of other shapes.
         """
-        prm = self.params
-        if inp.obst_pos is None or inp.obst_vel is None or inp.radius is None:
-            field = blf_field_numpy(np.array(inp.p), np.array(inp.g), inp.obstacles, prm)
+        check_shapes(state, obstacles, goal)
+        m = obstacles.count
+        prm = self._prm
+        if prm is None:
+            packed = self._pack()
+            prm = self._prm = packed if self.backend == "compiled" else packed.tolist()
+        yaw, goal_yaw = float(state.yaw_rad), float(goal.yaw_rad)
+        if self.backend == "compiled":
+            out: Any = np.empty(kernel.N_OUT)
+            h: Any = np.empty(m)
+            rows = self._rows
+            if rows.shape[0] < kernel.ROW * m:
+                rows = self._rows = np.empty(kernel.ROW * m)
+            try:
+                code = self._fn(
+                    state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m, yaw, goal_yaw,
+                    obstacles.pos_ned_m.reshape(-1), obstacles.vel_ned_m_s.reshape(-1),
+                    obstacles.radius_m, prm,
+                    memory.captured, out, h, rows,
+                )  # fmt: skip
+            except TypeError:  # not float64 or not contiguous: convert (rare, so not first)
+                p, vel, g, op, ov, rad = (
+                    np.ascontiguousarray(a, np.float64).reshape(-1)
+                    for a in (state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m,
+                              obstacles.pos_ned_m, obstacles.vel_ned_m_s, obstacles.radius_m)
+                )  # fmt: skip
+                code = self._fn(p, vel, g, yaw, goal_yaw, op, ov, rad, prm,
+                                memory.captured, out, h, rows)  # fmt: skip
         else:
-            field = blf_field_scalar(
-                inp.p, inp.g, inp.obst_pos, inp.obst_vel, inp.radius, params=prm
+            out = [0.0] * kernel.N_OUT
+            h = [0.0] * m
+            f64 = np.float64
+            code = self._fn(
+                np.asarray(state.pos_ned_m, f64).tolist(),
+                np.asarray(state.vel_ned_m_s, f64).tolist(),
+                np.asarray(goal.pos_ned_m, f64).tolist(),
+                yaw,
+                goal_yaw,
+                np.asarray(obstacles.pos_ned_m, f64).ravel().tolist(),
+                np.asarray(obstacles.vel_ned_m_s, f64).ravel().tolist(),
+                np.asarray(obstacles.radius_m, f64).tolist(),
+                prm,
+                memory.captured,
+                out,
+                h,
+                [0.0] * (kernel.ROW * m),
             )
-        limits: set[str] = set()
-        cmd, yaw_rate, v1, phase, new_memory = self.command_from_field(
-            memory, field, limits, inp=inp
+        status = code & kernel.STATUS_MASK
+        if status >= kernel.ST_INVALID:
+            return hover_output(m, kernel.PHASES[status]), memory
+        if self.backend == "compiled":
+            vel_cmd = out[:3]
+        else:
+            vel_cmd = np.array(out[:3])
+            h = np.array(h)
+        diag = Diagnostics(
+            float(out[kernel.O_V1]),
+            h,
+            math.nan,
+            math.nan,
+            LIMIT_SETS[code >> kernel.LIMIT_SHIFT],
+            kernel.PHASES[status],
         )
+        command = VelocityCommand(vel_cmd, float(out[kernel.O_YAW_RATE]))
         return (
-            cmd,
-            yaw_rate,
-            v1,
-            field.h,
-            phase,
-            frozenset(limits) if limits else _NO_LIMITS,
-            new_memory,
+            ControlOutput(command, diag),
+            _CAPTURED if code & kernel.CAPTURED_BIT else _FREE,
         )
 
-    def command_from_field(
+
+class HolonomicBLF(KernelLaw):
+    """Cartesian gradient flow of the paper's BLF with eq.-(17)-style compensation.
+
+    See the module docstring for the law, its edge cases and the state/inputs/outputs header.
+    The command is clipped to the vehicle's speed and yaw-rate limits; no safety filter.
+    """
+
+    name = "holonomic"
+
+    def __init__(
         self,
-        memory: HolonomicMemory,
-        field: FieldResult,
-        limits: set[str],
+        params: HolonomicParams | None = None,
+        limits: VehicleLimits | None = None,
         *,
-        inp: Inputs,
-    ) -> tuple[list[float], float, float, str, HolonomicMemory]:
-        """The command for an evaluated field: escape or navigate, speed clip, heading.
+        backend: str = "auto",
+    ) -> None:
+        """Build the law.
 
-        Adds the names of the limits that acted to ``limits``. `companion.control.kernel`
-        ports this function line by line: a change here must be made there too.
-
-        Returns:
-            (velocity NED list, yaw rate, V, phase, next memory).
+        Args:
+            params: Law parameters (defaults: `HolonomicParams()`).
+            limits: Vehicle limits used to clip speed and yaw rate (defaults:
+                `VehicleLimits()`).
+            backend: ``auto``, ``python`` or ``compiled`` (see `kernel.kernel_for`).
         """
-        prm = self.params
-        p, g = inp.p, inp.g
-        dist = math.dist(p, g)
-        captured = dist < prm.release_radius_m if memory.captured else dist < prm.capture_radius_m
-        if field.deepest >= 0:
-            cmd = self._escape(field.deepest, p, g, inp.obstacles)
-            phase = "escape"
-            v1 = math.nan
-        else:
-            cmd = self._navigate(field, limits)
-            v1 = field.v1
-            phase = "captured" if captured else ("goal_yield" if field.floored else "navigate")
-        speed = math.sqrt(cmd[0] * cmd[0] + cmd[1] * cmd[1] + cmd[2] * cmd[2])
-        vmax = self.limits.max_speed_m_s
-        if speed > vmax:
-            scale = vmax / speed
-            cmd = [cmd[0] * scale, cmd[1] * scale, cmd[2] * scale]
-            speed = vmax
-            limits.add("speed")
-        # Heading: a multirotor's nose does not constrain its motion, so yaw only serves the
-        # camera/tracker: along the travel direction while moving, goal yaw when slow or held.
-        if phase != "captured" and speed > prm.yaw_travel_speed_m_s:
-            target = math.atan2(cmd[1], cmd[0])
-        else:
-            target = inp.goal_yaw
-        yaw_rate = prm.yaw_gain_per_s * wrap_angle_rad(target - inp.yaw)
-        rmax = self.limits.max_yaw_rate_rad_s
-        if abs(yaw_rate) > rmax:
-            yaw_rate = math.copysign(rmax, yaw_rate)
-            limits.add("yaw_rate")
-        return cmd, yaw_rate, v1, phase, _CAPTURED if captured else _FREE
-
-    def _navigate(self, field: FieldResult, limits: set[str]) -> list[float]:
-        """Normalised gradient flow: saturating profile, clipped compensation, saddle side-step."""
-        prm = self.params
-        gx, gy, gz = field.grad
-        s = math.sqrt(gx * gx + gy * gy + gz * gz)
-        ax, ay, az = field.attract
-        a = math.sqrt(ax * ax + ay * ay + az * az)
-        rx, ry, rz = gx - ax, gy - ay, gz - az
-        r = math.sqrt(rx * rx + ry * ry + rz * rz)
-        u = [0.0, 0.0, 0.0]
-        if s >= _TINY:
-            # k v tanh(s / s0) / s: the ratio stays accurate when s is small (tanh(x)/x -> 1).
-            gain = (
-                prm.speed_gain
-                * prm.cruise_speed_m_s
-                * math.tanh(s / (2.0 * prm.c1 * prm.slow_radius_m))
-                / s
-            )
-            comp = field.s_obst / s  # m/s along -grad/|grad| cancelling the obstacles' dV/dt
-            cmax = prm.max_compensation_m_s
-            if abs(comp) > cmax:
-                comp = math.copysign(cmax, comp)
-                limits.add("compensation")
-            total = gain + comp / s
-            u = [-total * gx, -total * gy, -total * gz]
-        # Saddle side-step. Behind an obstacle on the goal line, attraction and repulsion cancel
-        # (a saddle of V: |grad| << |attract| + |repulse|); the gradient flow then only pushes
-        # the vehicle back along the line (forever, if the obstacle keeps coming head-on) and,
-        # in discrete time, chatters on the stiff barrier. A component perpendicular to grad V
-        # leaves dV/dt unchanged, so it is added there, fading in continuously as the
-        # cancellation ratio drops below `saddle_ratio`. Not at a floored goal: that point is a
-        # true minimum (the yield point) where a side-step would only orbit.
-        denom = a + r
-        if prm.saddle_side_speed_m_s > 0.0 and not field.floored and denom > _TINY:
-            ratio = s / denom
-            if ratio < prm.saddle_ratio and r > _TINY:
-                dx, dy, dz = (gx, gy, gz) if s >= _TINY else (ax, ay, az)
-                # t = d x Down (horizontal, perpendicular to d); d vertical -> d x North.
-                tx, ty, tz = dy, -dx, 0.0
-                tn = math.sqrt(tx * tx + ty * ty)
-                if tn < 1e-9 * math.sqrt(dx * dx + dy * dy + dz * dz):
-                    tx, ty, tz = 0.0, dz, -dy
-                    tn = math.sqrt(ty * ty + tz * tz)
-                if tn > 0.0:
-                    k = prm.saddle_side_speed_m_s * (1.0 - ratio / prm.saddle_ratio) / tn
-                    u = [u[0] + k * tx, u[1] + k * ty, u[2] + k * tz]
-                    limits.add("saddle")
-        return u
-
-    def _escape(self, i: int, p: list[float], g: list[float], obstacles: Obstacles) -> list[float]:
-        """Leave zone ``i`` radially at escape speed relative to the obstacle."""
-        o = obstacles.pos_ned_m[i].tolist()
-        eta = obstacles.vel_ned_m_s[i].tolist()
-        d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
-        norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        if norm < 1e-9:
-            d = [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
-            norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-            if norm < 1e-9:
-                d, norm = [1.0, 0.0, 0.0], 1.0
-        k = self.params.escape_speed_m_s / norm
-        return [eta[0] + k * d[0], eta[1] + k * d[1], eta[2] + k * d[2]]
+        super().__init__(params or HolonomicParams(), limits or VehicleLimits(), backend)

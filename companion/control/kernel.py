@@ -1,21 +1,26 @@
-"""Compiled kernel of the default law (holonomic BLF + lag-aware CBF filter + limits).
+"""The default law's arithmetic, written once: holonomic BLF, lag-aware CBF filter, limits.
 
-Why: the default law is ~70 float operations per obstacle plus a fixed tail (heading, clips).
-In pure Python the tail alone costs ~7 us and each obstacle ~1.5 us; numpy pays ~3 us per call
-of overhead. Both miss the budget of 10 us per evaluation for m <= 10 and 100 us for m = 1000.
-numba compiles this module's loop to machine code once (cached on disk beside the module, or
-in ``NUMBA_CACHE_DIR``); a call then costs well under a microsecond plus a few nanoseconds per
-obstacle.
+Plain functions on floats and flat float sequences, each one job: the BLF field, the command
+(navigate / escape / heading), the filter's rows (one function per barrier shape, one for the
+assumed velocity response), cyclic projection and the clips. `default_law` chains them.
 
-This is a line-by-line port of the pure-Python reference: `HolonomicBLF.step` on its scalar path
-(`blf_field_scalar`, `command_from_field`) followed by `SafetyFilter.filter_command` on its
-scalar path (`halfspaces_scalar`, `project_cyclic`, the clips). Same expressions in the same
-order, so the results are bit for bit the reference's (tests/unit/test_kernel.py compares the
-two on random states, every phase and every limit). A change to the law must be made in both
-places.
+Two backends run the very same functions (see `kernel_for`):
 
-The kernel is pure: arrays in, numbers out, no I/O. `load_kernel` returns None when numba is
-not importable, and the caller then uses the Python reference.
+* ``python``: called as they are, on Python lists (``ndarray.tolist()`` once per tick; list
+  indexing and float arithmetic are several times cheaper than numpy scalars).
+* ``compiled``: numba compiles them, once per installation (cached beside this module or in
+  ``NUMBA_CACHE_DIR``), with float64 arrays. numba is an optional dependency: `load_compiled`
+  imports it only when asked, and returns None if it is missing.
+
+Both follow IEEE double arithmetic in the order written, so they agree bit for bit
+(tests/unit/test_kernel.py). Rules for this module, so that both backends accept it: scalar
+math only (``math`` functions numba supports), fixed-size tuples, arrays and lists indexed
+with ``[i]``, sizes from ``len``, no objects. Pure: no I/O, clocks or logging.
+
+Layouts, all flat (in a loop, numba's row views of a 2-D array cost ~15 ns each): obstacle
+centres and velocities ``x0, y0, z0, x1, ...`` (3 m values); filter rows 5 values each,
+``gx, gy, gz, drift, |g|^2`` as the barrier functions write them, ``nx, ny, nz, b, |n|^2`` (the
+half-space n.u >= b) after `lag_rows`.
 """
 
 from __future__ import annotations
@@ -25,6 +30,9 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from companion.errors import DependencyError
+from companion.types import FloatArray
 
 # Layout of the parameter vector ``prm`` (built by `pack_params`).
 P_C1 = 0
@@ -53,11 +61,14 @@ P_DMAX = 22  # max_accel * tau
 P_VMAX = 23
 P_RMAX = 24
 P_MAX_ABS = 25
-N_PARAMS = 26
+P_FILTER = 26  # 1: the CBF filter and its limits run after the law; 0: the law alone
+N_PARAMS = 27
 
 # Layout of the output vector ``out``.
 O_UX, O_UY, O_UZ, O_YAW_RATE, O_V1 = 0, 1, 2, 3, 4
 N_OUT = 5
+
+ROW = 5  # values per filter row
 
 # Status (return value): the phase, or an error.
 PHASES = ("navigate", "captured", "goal_yield", "escape", "invalid_input", "numeric_fallback")
@@ -68,124 +79,244 @@ LIMIT_NAMES = ("speed", "yaw_rate", "compensation", "saddle", "cbf", "accel")
 L_SPEED, L_YAW_RATE, L_COMP, L_SADDLE, L_CBF, L_ACCEL = (1 << i for i in range(6))
 LIMIT_SHIFT = 8
 CAPTURED_BIT = 1 << 7
+STATUS_MASK = CAPTURED_BIT - 1
 
-_TINY = 1e-12  # as holonomic._TINY
+TINY = 1e-12  # |dV/dp| below this is treated as zero (m); far below any physical scale.
 
 
-def default_law(  # noqa: PLR0917  (a numba kernel takes positional arguments only)
-    p: Any,
-    vel: Any,
-    g: Any,
-    yaw: float,
-    goal_yaw: float,
-    op: Any,
-    ov: Any,
-    rad: Any,
-    prm: Any,
-    was_captured: bool,
-    out: Any,
-    h_out: Any,
-) -> int:
-    """One evaluation of the default law.
+# -- the limits ---------------------------------------------------------------------------------
 
-    Args:
-        p: Vehicle position NED (3,).
-        vel: Measured velocity NED (3,).
-        g: Goal position NED (3,).
-        yaw: Vehicle heading, rad.
-        goal_yaw: Goal heading, rad.
-        op: Obstacle centres (m, 3).
-        ov: Obstacle velocities (m, 3).
-        rad: Radii (m,).
-        prm: Parameters, see `pack_params`.
-        was_captured: The law's memory.
-        out: Written: ux, uy, uz, yaw rate, V (length `N_OUT`).
-        h_out: Written: h_i (m,).
+
+def clip_speed(
+    ux: float, uy: float, uz: float, vmax: float
+) -> tuple[float, float, float, float, bool]:
+    """Scale (ux, uy, uz) down to speed ``vmax`` if it is faster, keeping the direction.
 
     Returns:
-        status | CAPTURED_BIT (next memory) | limits mask << LIMIT_SHIFT, status in `PHASES`.
+        (ux, uy, uz, speed after the clip, True if it clipped).
     """
-    m = rad.shape[0]
+    speed = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if speed > vmax:
+        k = vmax / speed
+        return ux * k, uy * k, uz * k, vmax, True
+    return ux, uy, uz, speed, False
+
+
+def clip_rate(rate: float, rmax: float) -> tuple[float, bool]:
+    """Clip a rate to +-``rmax``; returns (rate, True if it clipped)."""
+    if abs(rate) > rmax:
+        return math.copysign(rmax, rate), True
+    return rate, False
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Wrap an angle to [-pi, pi) (numba follows Python's float modulo)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+# -- the filter's rows: one half-space n.u >= b per barrier ---------------------------------------
+
+
+def lag_rows(rows: Any, count: int, vel: Any, tau_s: float) -> None:
+    """Turn barrier rows (grad, drift) into half-spaces (n, b) under the assumed response.
+
+    The filter models the autopilot as d(vel)/dt = (u - vel)/tau. A barrier h >= 0 is kept with
+    the second-order condition d2h/dt2 + (g1 + g2) dh/dt + g1 g2 h >= 0; the barrier functions
+    write it as ``grad . a + drift >= 0`` (a = d(vel)/dt; grad and drift scaled alike), which
+    the model makes the half-space grad . u >= grad . vel - tau drift. This is the one place
+    the response model enters: a per-axis time constant or a command delay changes only this.
+    """
+    vx, vy, vz = vel[0], vel[1], vel[2]
+    for k in range(count):
+        j = ROW * k
+        rows[j + 3] = rows[j] * vx + rows[j + 1] * vy + rows[j + 2] * vz - tau_s * rows[j + 3]
+
+
+def sphere_rows(p: Any, vel: Any, op: Any, ov: Any, rad: Any, prm: Any, rows: Any) -> int:
+    """Write one row per obstacle into ``rows``; return how many (n = 0 gets none).
+
+    Sphere i: h = |n|^2 - R^2 with n = p - o_i and w = vel - eta_i; dh/dt = 2 n.w and
+    d2h/dt2 = 2 |w|^2 + 2 n.a (the obstacle's acceleration neglected). Both halved: grad n,
+    drift |w|^2 + (g1 + g2) n.w + g1 g2 h / 2 (see `lag_rows`). At the centre (n = 0) no
+    direction increases h: no row; the law's escape handles it.
+    """
     px, py, pz = p[0], p[1], p[2]
     vx, vy, vz = vel[0], vel[1], vel[2]
-    gx0, gy0, gz0 = g[0], g[1], g[2]
-    # The checks of prepare_inputs: nan, inf and implausible magnitudes are invalid.
-    head = abs(px) + abs(py) + abs(pz) + abs(vx) + abs(vy) + abs(vz)
-    head = head + abs(gx0) + abs(gy0) + abs(gz0)
-    if not head + abs(yaw) + abs(goal_yaw) <= prm[P_MAX_ABS]:
-        return ST_INVALID
+    g12, half_g1g2 = prm[P_G12], prm[P_HALF_G1G2]
+    k = 0
+    for i in range(len(rad)):
+        j = 3 * i
+        nx, ny, nz = px - op[j], py - op[j + 1], pz - op[j + 2]
+        nn = nx * nx + ny * ny + nz * nz
+        if nn > 1e-18:
+            r = rad[i]
+            wx, wy, wz = vx - ov[j], vy - ov[j + 1], vz - ov[j + 2]
+            j = ROW * k
+            rows[j] = nx
+            rows[j + 1] = ny
+            rows[j + 2] = nz
+            rows[j + 3] = (
+                wx * wx
+                + wy * wy
+                + wz * wz
+                + g12 * (nx * wx + ny * wy + nz * wz)
+                + half_g1g2 * (nn - r * r)
+            )
+            rows[j + 4] = nn
+            k += 1
+    return k
+
+
+def project_cyclic(
+    ux: float, uy: float, uz: float, rows: Any, count: int, sweeps: int
+) -> tuple[float, float, float, bool]:
+    """Move u into the intersection of the half-spaces by cyclic projection.
+
+    Each violated row in turn moves u the shortest way onto its boundary; at most ``sweeps``
+    passes, stopping early when a pass moves nothing.
+
+    Returns:
+        (ux, uy, uz, True if u changed).
+    """
+    changed = False
+    for _ in range(sweeps):
+        moved = False
+        for k in range(count):
+            j = ROW * k
+            nx, ny, nz, b, nn = rows[j], rows[j + 1], rows[j + 2], rows[j + 3], rows[j + 4]
+            gap = b - (nx * ux + ny * uy + nz * uz)
+            if gap > 0.0:
+                t = gap / nn
+                ux += t * nx
+                uy += t * ny
+                uz += t * nz
+                moved = True
+        if not moved:
+            break
+        changed = True
+    return ux, uy, uz, changed
+
+
+def filter_command(
+    ux: float,
+    uy: float,
+    uz: float,
+    yaw_rate: float,
+    vel: Any,
+    rows: Any,
+    count: int,
+    prm: Any,
+) -> tuple[float, float, float, float, int]:
+    """The filter: rows to half-spaces, cyclic projection, acceleration, speed and rate clips.
+
+    The rows are turned into half-spaces in place (`lag_rows`); the acceleration clip is
+    optional (``prm[P_CLIP_ACCEL]``).
+
+    Returns:
+        (ux, uy, uz, yaw rate, limits mask).
+    """
+    limits = 0
+    if count > 0:
+        lag_rows(rows, count, vel, prm[P_TAU])
+        ux, uy, uz, changed = project_cyclic(ux, uy, uz, rows, count, int(prm[P_SWEEPS]))
+        if changed:
+            limits |= L_CBF
+    if prm[P_CLIP_ACCEL] != 0.0:
+        vx, vy, vz = vel[0], vel[1], vel[2]
+        d0, d1, d2, _, clipped = clip_speed(ux - vx, uy - vy, uz - vz, prm[P_DMAX])
+        if clipped:
+            ux, uy, uz = vx + d0, vy + d1, vz + d2
+            limits |= L_ACCEL
+    ux, uy, uz, _, clipped = clip_speed(ux, uy, uz, prm[P_VMAX])
+    if clipped:
+        limits |= L_SPEED
+    yaw_rate, clipped = clip_rate(yaw_rate, prm[P_RMAX])
+    if clipped:
+        limits |= L_YAW_RATE
+    return ux, uy, uz, yaw_rate, limits
+
+
+# -- the law ------------------------------------------------------------------------------------
+
+
+def inputs_valid(
+    p: Any, vel: Any, g: Any, yaw: float, goal_yaw: float, op: Any, ov: Any, rad: Any, bound: float
+) -> bool:
+    """False for nan, inf, implausible magnitudes (beyond ``bound``) or a negative radius.
+
+    One comparison of a sum of magnitudes checks them all: ``not (x <= bound)`` is True for nan.
+    """
+    head = abs(p[0]) + abs(p[1]) + abs(p[2]) + abs(vel[0]) + abs(vel[1]) + abs(vel[2])
+    head = head + abs(g[0]) + abs(g[1]) + abs(g[2])
+    if not head + abs(yaw) + abs(goal_yaw) <= bound:
+        return False
+    m = len(rad)
     if m > 0:
         total = 0.0
         rmin = math.inf
         for i in range(m):
-            total += abs(op[i, 0]) + abs(op[i, 1]) + abs(op[i, 2])
-            total += abs(ov[i, 0]) + abs(ov[i, 1]) + abs(ov[i, 2])
-            total += rad[i]
-            rmin = min(rmin, rad[i])
-        if not total <= prm[P_MAX_ABS] * m or not rmin >= 0.0:
-            return ST_INVALID
+            j, r = 3 * i, rad[i]
+            total += abs(op[j]) + abs(op[j + 1]) + abs(op[j + 2])
+            total += abs(ov[j]) + abs(ov[j + 1]) + abs(ov[j + 2])
+            total += r
+            rmin = min(rmin, r)
+        if not total <= bound * m or not rmin >= 0.0:
+            return False
+    return True
 
-    c1 = prm[P_C1]
+
+def blf_field(
+    p: Any,
+    g: Any,
+    op: Any,
+    ov: Any,
+    rad: Any,
+    prm: Any,
+    h_out: Any,
+) -> tuple[float, float, float, float, float, float, float, float, bool, int]:
+    """V, dV/dp and S of the holonomic BLF (see `companion.control.holonomic`), h_i into ``h_out``.
+
+    Returns:
+        (V, dV/dp x, y, z, its goal term 2 c1 (p - g) x, y, z, S, goal clearance floored,
+        index of the deepest zone entered or -1).
+    """
+    m = len(rad)
+    px, py, pz = p[0], p[1], p[2]
+    gx0, gy0, gz0 = g[0], g[1], g[2]
     c2x2 = prm[P_C2X2]
     margin = prm[P_MARGIN]
-    tau_s = prm[P_TAU]
-    g12 = prm[P_G12]
-    half_g1g2 = prm[P_HALF_G1G2]
     c1x2 = prm[P_C1X2]
     ex, ey, ez = px - gx0, py - gy0, pz - gz0
     gx, gy, gz = c1x2 * ex, c1x2 * ey, c1x2 * ez
     ax, ay, az = gx, gy, gz
-    bsum = 0.0
-    s_obst = 0.0
+    bsum = 0.0  # sum of L_i^2
+    s_obst = 0.0  # S / (2 c2)
     floored = False
     deepest = -1
     worst = math.inf
-    hs_n = 0
-    # Half-spaces n.u >= b, rows (nx, ny, nz, b, |n|^2), degenerate ones (n = 0) omitted.
-    hsp = np.empty((m, 5))
     for i in range(m):
-        ox, oy, oz = op[i, 0], op[i, 1], op[i, 2]
-        evx, evy, evz = ov[i, 0], ov[i, 1], ov[i, 2]
+        j = 3 * i
+        ox, oy, oz = op[j], op[j + 1], op[j + 2]
+        evx, evy, evz = ov[j], ov[j + 1], ov[j + 2]
         r = rad[i]
         nx, ny, nz = px - ox, py - oy, pz - oz
         nn = nx * nx + ny * ny + nz * nz
         r2 = r * r
         h = nn - r2
         h_out[i] = h
-        if nn > 1e-18:
-            wx, wy, wz = vx - evx, vy - evy, vz - evz
-            b = (
-                nx * vx
-                + ny * vy
-                + nz * vz
-                - tau_s
-                * (
-                    wx * wx
-                    + wy * wy
-                    + wz * wz
-                    + g12 * (nx * wx + ny * wy + nz * wz)
-                    + half_g1g2 * h
-                )
-            )
-            hsp[hs_n, 0] = nx
-            hsp[hs_n, 1] = ny
-            hsp[hs_n, 2] = nz
-            hsp[hs_n, 3] = b
-            hsp[hs_n, 4] = nn
-            hs_n += 1
         if h <= 0.0:
             depth = h / r2 if r2 > 0.0 else -math.inf
             if depth < worst:
                 worst, deepest = depth, i
             continue
         if deepest >= 0:
-            continue
+            continue  # inside some zone: only h and the deepest zone matter from here on
         qx, qy, qz = gx0 - ox, gy0 - oy, gz0 - oz
         hg = qx * qx + qy * qy + qz * qz - r2
-        hmin = margin * (2.0 * r + margin)
+        hmin = margin * (2.0 * r + margin)  # (r + margin)^2 - r^2
         if hg < hmin or hg <= 0.0:  # hg = 0: a zero-radius obstacle at the goal
             if hmin <= 0.0:
-                continue
+                continue  # zero radius and zero margin at the goal: no barrier is definable
             hg = hmin
             floored = True
             kq = 0.0
@@ -198,127 +329,161 @@ def default_law(  # noqa: PLR0917  (a numba kernel takes positional arguments on
         gx -= t * nx
         gy -= t * ny
         gz -= t * nz
+        # dV/do_i . eta_i = 2 c2 L_i (n.eta / h - q.eta / hg)  (q.eta term 0 when floored)
         s_obst += lg * ((nx * evx + ny * evy + nz * evz) * inv_h - kq)
-    v1_field = c1 * (ex * ex + ey * ey + ez * ez) + prm[P_HALF_C2] * bsum
-    s_obst = c2x2 * s_obst
+    v1 = prm[P_C1] * (ex * ex + ey * ey + ez * ez) + prm[P_HALF_C2] * bsum
+    return v1, gx, gy, gz, ax, ay, az, c2x2 * s_obst, floored, deepest
 
-    # command_from_field
+
+def navigate(
+    gx: float,
+    gy: float,
+    gz: float,
+    ax: float,
+    ay: float,
+    az: float,
+    s_obst: float,
+    floored: bool,
+    prm: Any,
+) -> tuple[float, float, float, int]:
+    """Normalised gradient flow: saturating profile, clipped compensation, saddle side-step.
+
+    Returns:
+        (ux, uy, uz, limits mask).
+    """
     limits = 0
-    dx_, dy_, dz_ = px - gx0, py - gy0, pz - gz0
+    s = math.sqrt(gx * gx + gy * gy + gz * gz)
+    a = math.sqrt(ax * ax + ay * ay + az * az)
+    rx, ry, rz = gx - ax, gy - ay, gz - az
+    rr = math.sqrt(rx * rx + ry * ry + rz * rz)
+    ux, uy, uz = 0.0, 0.0, 0.0
+    if s >= TINY:
+        # k v tanh(s / s0) / s: the ratio stays accurate when s is small (tanh(x)/x -> 1).
+        gain = prm[P_GAIN_V] * math.tanh(s / prm[P_SLOW_S]) / s
+        comp = s_obst / s  # m/s along -grad/|grad| cancelling the obstacles' dV/dt
+        comp, clipped = clip_rate(comp, prm[P_CMAX])
+        if clipped:
+            limits |= L_COMP
+        total = gain + comp / s
+        ux, uy, uz = -total * gx, -total * gy, -total * gz
+    # Saddle side-step. Behind an obstacle on the goal line, attraction and repulsion cancel
+    # (a saddle of V: |grad| << |attract| + |repulse|); the gradient flow then only pushes the
+    # vehicle back along the line (forever, if the obstacle keeps coming head-on) and, in
+    # discrete time, chatters on the stiff barrier. A component perpendicular to grad V leaves
+    # dV/dt unchanged, so it is added there, fading in continuously as the cancellation ratio
+    # drops below `saddle_ratio`. Not at a floored goal: that point is a true minimum (the
+    # yield point) where a side-step would only orbit.
+    denom = a + rr
+    if prm[P_SIDE_SPEED] > 0.0 and not floored and denom > TINY:
+        ratio = s / denom
+        if ratio < prm[P_SADDLE_RATIO] and rr > TINY:
+            if s >= TINY:
+                dx, dy, dz = gx, gy, gz
+            else:
+                dx, dy, dz = ax, ay, az
+            # t = d x Down (horizontal, perpendicular to d); d vertical -> d x North.
+            tx, ty, tz = dy, -dx, 0.0
+            tn = math.sqrt(tx * tx + ty * ty)
+            if tn < 1e-9 * math.sqrt(dx * dx + dy * dy + dz * dz):
+                tx, ty, tz = 0.0, dz, -dy
+                tn = math.sqrt(ty * ty + tz * tz)
+            if tn > 0.0:
+                k = prm[P_SIDE_SPEED] * (1.0 - ratio / prm[P_SADDLE_RATIO]) / tn
+                ux, uy, uz = ux + k * tx, uy + k * ty, uz + k * tz
+                limits |= L_SADDLE
+    return ux, uy, uz, limits
+
+
+def escape(p: Any, g: Any, op: Any, ov: Any, i: int, prm: Any) -> tuple[float, float, float]:
+    """Leave zone ``i`` radially at escape speed relative to the obstacle.
+
+    At the exact centre the direction falls back to centre -> goal, then North.
+    """
+    j = 3 * i
+    ox, oy, oz = op[j], op[j + 1], op[j + 2]
+    d0, d1, d2 = p[0] - ox, p[1] - oy, p[2] - oz
+    norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    if norm < 1e-9:
+        d0, d1, d2 = g[0] - ox, g[1] - oy, g[2] - oz
+        norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if norm < 1e-9:
+            d0, d1, d2, norm = 1.0, 0.0, 0.0, 1.0
+    k = prm[P_ESCAPE_SPEED] / norm
+    return ov[j] + k * d0, ov[j + 1] + k * d1, ov[j + 2] + k * d2
+
+
+def default_law(
+    p: Any,
+    vel: Any,
+    g: Any,
+    yaw: float,
+    goal_yaw: float,
+    op: Any,
+    ov: Any,
+    rad: Any,
+    prm: Any,
+    was_captured: bool,
+    out: Any,
+    h_out: Any,
+    rows: Any,
+) -> int:
+    """One evaluation of the law, and of the filter if ``prm[P_FILTER]`` is set.
+
+    Args:
+        p: Vehicle position NED (3).
+        vel: Measured velocity NED (3).
+        g: Goal position NED (3).
+        yaw: Vehicle heading, rad.
+        goal_yaw: Goal heading, rad.
+        op: Obstacle centres, flat (3 m).
+        ov: Obstacle velocities, flat (3 m).
+        rad: Radii (m).
+        prm: Parameters, see `pack_params`.
+        was_captured: The law's memory.
+        out: Written: ux, uy, uz, yaw rate, V (`N_OUT`).
+        h_out: Written: h_i (m).
+        rows: Scratch for the filter rows (`ROW` values per obstacle).
+
+    Returns:
+        status | CAPTURED_BIT (next memory) | limits mask << LIMIT_SHIFT, status in `PHASES`.
+    """
+    if not inputs_valid(p, vel, g, yaw, goal_yaw, op, ov, rad, prm[P_MAX_ABS]):
+        return ST_INVALID
+    v1, gx, gy, gz, ax, ay, az, s_obst, floored, deepest = blf_field(p, g, op, ov, rad, prm, h_out)
+    limits = 0
+    dx_, dy_, dz_ = p[0] - g[0], p[1] - g[1], p[2] - g[2]
     dist = math.sqrt(dx_ * dx_ + dy_ * dy_ + dz_ * dz_)
     captured = dist < prm[P_RELEASE] if was_captured else dist < prm[P_CAPTURE]
     if deepest >= 0:
-        # _escape: leave zone `deepest` radially at escape speed relative to the obstacle.
-        ox, oy, oz = op[deepest, 0], op[deepest, 1], op[deepest, 2]
-        d0, d1, d2 = px - ox, py - oy, pz - oz
-        norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if norm < 1e-9:
-            d0, d1, d2 = gx0 - ox, gy0 - oy, gz0 - oz
-            norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            if norm < 1e-9:
-                d0, d1, d2, norm = 1.0, 0.0, 0.0, 1.0
-        k = prm[P_ESCAPE_SPEED] / norm
-        ux = ov[deepest, 0] + k * d0
-        uy = ov[deepest, 1] + k * d1
-        uz = ov[deepest, 2] + k * d2
+        ux, uy, uz = escape(p, g, op, ov, deepest, prm)
         status = ST_ESCAPE
         v1 = math.nan
     else:
-        # _navigate: normalised gradient flow, clipped compensation, saddle side-step.
-        s = math.sqrt(gx * gx + gy * gy + gz * gz)
-        a = math.sqrt(ax * ax + ay * ay + az * az)
-        rx, ry, rz = gx - ax, gy - ay, gz - az
-        rr = math.sqrt(rx * rx + ry * ry + rz * rz)
-        ux, uy, uz = 0.0, 0.0, 0.0
-        if s >= _TINY:
-            gain = prm[P_GAIN_V] * math.tanh(s / prm[P_SLOW_S]) / s
-            comp = s_obst / s
-            cmax = prm[P_CMAX]
-            if abs(comp) > cmax:
-                comp = math.copysign(cmax, comp)
-                limits |= L_COMP
-            total = gain + comp / s
-            ux, uy, uz = -total * gx, -total * gy, -total * gz
-        denom = a + rr
-        if prm[P_SIDE_SPEED] > 0.0 and not floored and denom > _TINY:
-            ratio = s / denom
-            if ratio < prm[P_SADDLE_RATIO] and rr > _TINY:
-                if s >= _TINY:
-                    dx, dy, dz = gx, gy, gz
-                else:
-                    dx, dy, dz = ax, ay, az
-                tx, ty, tz = dy, -dx, 0.0
-                tn = math.sqrt(tx * tx + ty * ty)
-                if tn < 1e-9 * math.sqrt(dx * dx + dy * dy + dz * dz):
-                    tx, ty, tz = 0.0, dz, -dy
-                    tn = math.sqrt(ty * ty + tz * tz)
-                if tn > 0.0:
-                    k = prm[P_SIDE_SPEED] * (1.0 - ratio / prm[P_SADDLE_RATIO]) / tn
-                    ux, uy, uz = ux + k * tx, uy + k * ty, uz + k * tz
-                    limits |= L_SADDLE
-        v1 = v1_field
+        ux, uy, uz, limits = navigate(gx, gy, gz, ax, ay, az, s_obst, floored, prm)
         if captured:
             status = ST_CAPTURED
         elif floored:
             status = ST_GOAL_YIELD
         else:
             status = ST_NAVIGATE
-    speed = math.sqrt(ux * ux + uy * uy + uz * uz)
-    vmax = prm[P_LAW_VMAX]
-    if speed > vmax:
-        scale = vmax / speed
-        ux, uy, uz = ux * scale, uy * scale, uz * scale
-        speed = vmax
+    ux, uy, uz, speed, clipped = clip_speed(ux, uy, uz, prm[P_LAW_VMAX])
+    if clipped:
         limits |= L_SPEED
+    # Heading: a multirotor's nose does not constrain its motion, so yaw only serves the
+    # camera/tracker: along the travel direction while moving, goal yaw when slow or held.
     moving = status != ST_CAPTURED and speed > prm[P_YAW_TRAVEL]
     target = math.atan2(uy, ux) if moving else goal_yaw
-    # holonomic.wrap_angle_rad inlined (numba follows Python's float modulo).
-    yaw_rate = prm[P_YAW_GAIN] * ((target - yaw + math.pi) % (2.0 * math.pi) - math.pi)
-    rmax = prm[P_LAW_RMAX]
-    if abs(yaw_rate) > rmax:
-        yaw_rate = math.copysign(rmax, yaw_rate)
+    yaw_rate, clipped = clip_rate(prm[P_YAW_GAIN] * wrap_angle(target - yaw), prm[P_LAW_RMAX])
+    if clipped:
         limits |= L_YAW_RATE
     if not math.isfinite(ux + uy + uz + yaw_rate):
         return ST_NUMERIC
-
-    # The filter: cyclic projection onto the half-spaces, then the clips.
-    if m > 0:
-        sweeps = int(prm[P_SWEEPS])
-        changed = False
-        for _ in range(sweeps):
-            moved = False
-            for j in range(hs_n):
-                nx, ny, nz, b, nn = hsp[j, 0], hsp[j, 1], hsp[j, 2], hsp[j, 3], hsp[j, 4]
-                gap = b - (nx * ux + ny * uy + nz * uz)
-                if gap > 0.0:
-                    k = gap / nn
-                    ux += k * nx
-                    uy += k * ny
-                    uz += k * nz
-                    moved = True
-            if not moved:
-                break
-            changed = True
-        if changed:
-            limits |= L_CBF
-    if prm[P_CLIP_ACCEL] != 0.0:
-        dmax = prm[P_DMAX]
-        d0, d1, d2 = ux - vx, uy - vy, uz - vz
-        dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if dn > dmax:
-            k = dmax / dn
-            ux, uy, uz = vx + k * d0, vy + k * d1, vz + k * d2
-            limits |= L_ACCEL
-    speed = math.sqrt(ux * ux + uy * uy + uz * uz)
-    if speed > prm[P_VMAX]:
-        k = prm[P_VMAX] / speed
-        ux, uy, uz = ux * k, uy * k, uz * k
-        limits |= L_SPEED
-    if abs(yaw_rate) > prm[P_RMAX]:
-        yaw_rate = math.copysign(prm[P_RMAX], yaw_rate)
-        limits |= L_YAW_RATE
-    if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz)):
-        return ST_NUMERIC
+    if prm[P_FILTER] != 0.0:
+        count = sphere_rows(p, vel, op, ov, rad, prm, rows)
+        ux, uy, uz, yaw_rate, more = filter_command(ux, uy, uz, yaw_rate, vel, rows, count, prm)
+        limits |= more
+        if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz)):
+            return ST_NUMERIC
     out[O_UX] = ux
     out[O_UY] = uy
     out[O_UZ] = uz
@@ -327,41 +492,66 @@ def default_law(  # noqa: PLR0917  (a numba kernel takes positional arguments on
     return status | (CAPTURED_BIT if captured else 0) | (limits << LIMIT_SHIFT)
 
 
+# -- backends -----------------------------------------------------------------------------------
+
+#: Called by `default_law`: compiled into it (numba inlines what it can).
+_HELPERS = (
+    clip_speed,
+    clip_rate,
+    wrap_angle,
+    sphere_rows,
+    lag_rows,
+    project_cyclic,
+    filter_command,
+    inputs_valid,
+    blf_field,
+    navigate,
+    escape,
+)
+
 _SIGNATURE = (
-    "int64(float64[:], float64[:], float64[:], float64, float64, float64[:, :],"
-    " float64[:, :], float64[:], float64[::1], boolean, float64[::1], float64[::1])"
+    "int64(float64[::1], float64[::1], float64[::1], float64, float64, float64[::1],"
+    " float64[::1], float64[::1], float64[::1], boolean, float64[::1], float64[::1],"
+    " float64[::1])"
 )
 
 KernelFn = Callable[..., int]
 
+_compiled: list[KernelFn | None] = []
+_registered: list[bool] = []
+
 
 def _jit(numba: Any, *, cache: bool) -> KernelFn:
-    """Compile `default_law`.
+    """Compile `default_law` and the functions it calls.
 
     error_model="numpy": a division by zero gives inf/nan, which the finite checks turn into a
-    hover, instead of raising in the middle of a tick.
+    hover, instead of raising in the middle of a tick. numba's cache checks this file's
+    timestamp, so every function compiled into the kernel lives in this file.
     """
+    if not _registered:
+        from numba.extending import register_jitable
+
+        for fn in _HELPERS:
+            # A compiled twin for calls from compiled code; `fn` itself stays plain Python.
+            register_jitable(error_model="numpy")(fn)
+        _registered.append(True)
     jitted: KernelFn = numba.njit(_SIGNATURE, cache=cache, nogil=True, error_model="numpy")(
         default_law
     )
     return jitted
 
 
-_compiled: list[KernelFn | None] = []
+def load_compiled() -> KernelFn | None:
+    """`default_law` compiled by numba, or None if numba is not importable (compiled once).
 
-
-def load_kernel() -> KernelFn | None:
-    """The compiled `default_law`, or None if numba is not importable (compiled once).
-
-    The first call in a fresh install compiles (about 1.5 s on this machine) and writes numba's
-    cache beside this module or in ``NUMBA_CACHE_DIR``; later processes load it (~0.1 s
-    after numba's own ~0.2 s import). Without a writable cache location it compiles in
-    memory in every process.
+    The first call in a fresh install compiles (a few seconds) and writes numba's cache beside
+    this module or in ``NUMBA_CACHE_DIR``; later processes load it (~0.1 s after numba's own
+    ~0.2 s import). Without a writable cache location it compiles in memory in every process.
     """
     if not _compiled:
         try:
-            # Imported here, not at the top: numba costs ~0.2 s to import and only the default
-            # law needs it.
+            # Imported here, not at the top: numba costs ~90 MB and ~0.2 s to import, and only
+            # the compiled backend needs it.
             import numba
         except ImportError:
             _compiled.append(None)
@@ -376,44 +566,51 @@ def load_kernel() -> KernelFn | None:
     return _compiled[0]
 
 
+def kernel_for(backend: str) -> tuple[KernelFn, str]:
+    """The `default_law` to call for a backend, and the backend it really is.
+
+    ``python``: the plain functions. ``compiled``: numba's, or `DependencyError` if numba is
+    not importable. ``auto``: numba's where it is importable, else the plain functions.
+    """
+    if backend == "python":
+        return default_law, "python"
+    if backend not in ("auto", "compiled"):
+        raise ValueError(f"unknown backend {backend!r}; choose from auto, python, compiled")
+    fn = load_compiled()
+    if fn is not None:
+        return fn, "compiled"
+    if backend == "compiled":
+        raise DependencyError(
+            "the compiled backend needs numba, which is not importable here: install "
+            "blf-companion[fast], or choose backend auto or python"
+        )
+    return default_law, "python"
+
+
 def pack_params(
     law: Any,
     *,
     law_vmax_m_s: float,
     law_rmax_rad_s: float,
-    safety: Any,
-    tau_s: float,
-    vmax_m_s: float,
-    rmax_rad_s: float,
-    max_accel_m_s2: float,
     max_abs_input: float,
-) -> Any:
-    """The parameter vector of `default_law`.
+) -> FloatArray:
+    """The parameter vector of `default_law` for the law alone (`pack_filter` adds the filter).
 
-    Each product is the sub-expression the Python reference evaluates first (Python multiplies
-    left to right), so precomputing it changes no rounding.
+    Each product is the sub-expression the law would otherwise evaluate first (Python
+    multiplies left to right), so precomputing it changes no rounding.
 
     Args:
         law: `HolonomicParams`.
-        law_vmax_m_s: The inner law's speed limit.
-        law_rmax_rad_s: The inner law's yaw-rate limit.
-        safety: `SafetyParams`.
-        tau_s: Velocity time constant assumed by the filter.
-        vmax_m_s: The filter's speed limit.
-        rmax_rad_s: The filter's yaw-rate limit.
-        max_accel_m_s2: The filter's acceleration limit (used with ``clip_accel``).
+        law_vmax_m_s: The law's speed limit.
+        law_rmax_rad_s: The law's yaw-rate limit.
         max_abs_input: Largest plausible input magnitude (`base.MAX_ABS_INPUT`).
     """
-    g1, g2 = safety.g1_per_s, safety.g2_per_s
     prm = np.zeros(N_PARAMS)
     prm[P_C1] = law.c1
     prm[P_C1X2] = 2.0 * law.c1
     prm[P_HALF_C2] = 0.5 * law.c2
     prm[P_C2X2] = 2.0 * law.c2
     prm[P_MARGIN] = law.goal_margin_m
-    prm[P_TAU] = tau_s
-    prm[P_G12] = g1 + g2
-    prm[P_HALF_G1G2] = 0.5 * g1 * g2
     prm[P_CAPTURE] = law.capture_radius_m
     prm[P_RELEASE] = law.release_radius_m
     prm[P_LAW_VMAX] = law_vmax_m_s
@@ -426,10 +623,37 @@ def pack_params(
     prm[P_YAW_GAIN] = law.yaw_gain_per_s
     prm[P_YAW_TRAVEL] = law.yaw_travel_speed_m_s
     prm[P_LAW_RMAX] = law_rmax_rad_s
+    prm[P_MAX_ABS] = max_abs_input
+    return prm
+
+
+def pack_filter(
+    prm: FloatArray,
+    safety: Any,
+    *,
+    tau_s: float,
+    vmax_m_s: float,
+    rmax_rad_s: float,
+    max_accel_m_s2: float,
+) -> FloatArray:
+    """Switch the filter on in ``prm`` (in place) and set its parameters; returns ``prm``.
+
+    Args:
+        prm: From `pack_params` (or zeros, for the filter behind another law).
+        safety: `SafetyParams`.
+        tau_s: Velocity time constant assumed by the filter.
+        vmax_m_s: The filter's speed limit.
+        rmax_rad_s: The filter's yaw-rate limit.
+        max_accel_m_s2: The filter's acceleration limit (used with ``clip_accel``).
+    """
+    g1, g2 = safety.g1_per_s, safety.g2_per_s
+    prm[P_FILTER] = 1.0
+    prm[P_TAU] = tau_s
+    prm[P_G12] = g1 + g2
+    prm[P_HALF_G1G2] = 0.5 * g1 * g2
     prm[P_SWEEPS] = safety.sweeps
     prm[P_CLIP_ACCEL] = 1.0 if safety.clip_accel else 0.0
     prm[P_DMAX] = max_accel_m_s2 * tau_s
     prm[P_VMAX] = vmax_m_s
     prm[P_RMAX] = rmax_rad_s
-    prm[P_MAX_ABS] = max_abs_input
     return prm

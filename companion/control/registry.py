@@ -15,7 +15,7 @@ from typing import Any
 
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.holonomic import HolonomicBLF, HolonomicParams
-from companion.control.safety import SafetyFilter, SafetyParams
+from companion.control.safety import DefaultLaw, SafetyParams
 
 LOCAL_LAWS = ("default", "holonomic")
 PAPER_LAWS = ("paper_exact", "paper_limited")
@@ -56,7 +56,8 @@ def build_law(
     if name == "holonomic":
         return HolonomicBLF(holonomic, lim)
     if name == "default":
-        return SafetyFilter(HolonomicBLF(holonomic, lim), safety, lim)
+        safety = safety or SafetyParams()
+        return DefaultLaw(holonomic, safety, lim, backend="auto" if safety.compiled else "python")
     if name in PAPER_LAWS:
         module = _paper_module()
         if module is None:

@@ -22,29 +22,28 @@ The half-spaces are met by cyclic projection (each violated one in turn moves u 
 onto its boundary; a few sweeps), then the speed is clipped. The CBF keeps psi1 >= 0 and hence
 h >= 0 for the modelled plant; it is an empirical result on one scenario distribution (0/2000 in
 NOTES.md), not a proof for the saturated plant.
+
+The rows, the projection and the clips are `companion.control.kernel`'s: `DefaultLaw` runs them
+inside the kernel after the holonomic law (one call per tick); `SafetyFilter` runs the same
+functions in Python after any other law.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Generic, TypeVar, cast
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
 from companion.control import kernel
 from companion.control.base import MAX_ABS_INPUT, ControlLaw, VehicleLimits, check_params
 from companion.control.holonomic import (
-    _CAPTURED,
-    _FREE,
-    HolonomicBLF,
-    HolonomicMemory,
-    Inputs,
+    LIMIT_SETS,
+    HolonomicParams,
+    KernelLaw,
+    check_shapes,
     hover_output,
-    prepare_inputs,
-    row_products,
-    rowdot,
 )
 from companion.types import (
     ControlOutput,
@@ -57,14 +56,6 @@ from companion.types import (
 )
 
 M = TypeVar("M")
-
-_SHAPE3 = (3,)
-_STATUS_MASK = kernel.CAPTURED_BIT - 1
-#: frozenset of limit names for every bit mask the kernel can return.
-_LIMIT_SETS: tuple[frozenset[str], ...] = tuple(
-    frozenset(name for bit, name in enumerate(kernel.LIMIT_NAMES) if mask >> bit & 1)
-    for mask in range(1 << len(kernel.LIMIT_NAMES))
-)
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,11 +71,8 @@ class SafetyParams:
         clip_accel: If true, also clip |u - vel| <= a_max tau so that the assumed first-order
             response never demands more than the vehicle's acceleration (off by default: the
             clip fights the correction when the vehicle is already too fast toward a zone).
-        numpy_min_obstacles: From this many obstacles on, the half-spaces are built with numpy.
-        compiled: Evaluate the default law (this filter around `HolonomicBLF`) with the
-            compiled kernel of `companion.control.kernel` when numba is importable. False
-            (or numba missing) uses the pure-Python/numpy reference, which gives the same
-            commands (bit for bit below `numpy_min_obstacles`) but is 3-5 times slower.
+        compiled: Evaluate the default law with numba where it is importable (backend
+            ``auto``); False runs the same functions as plain Python (``python``).
     """
 
     g1_per_s: float = 1.0
@@ -92,7 +80,6 @@ class SafetyParams:
     sweeps: int = 5
     tau_s: float | None = None
     clip_accel: bool = False
-    numpy_min_obstacles: int = 30
     compiled: bool = True
 
     def __post_init__(self) -> None:
@@ -103,139 +90,65 @@ class SafetyParams:
             check_params(self, non_negative=("tau_s",))
 
 
-def halfspaces_scalar(
-    p: list[float],
-    vel: list[float],
-    obst_pos: list[float],
-    obst_vel: list[float],
-    radius: list[float],
-    *,
-    tau_s: float,
-    g1: float,
-    g2: float,
-) -> list[tuple[float, float, float, float, float]]:
-    """Build the half-spaces n.u >= b with pure-Python floats.
+def _filter_params(params: SafetyParams, limits: VehicleLimits, prm: FloatArray) -> FloatArray:
+    tau = params.tau_s
+    return kernel.pack_filter(
+        prm,
+        params,
+        tau_s=limits.tau_s if tau is None else tau,
+        vmax_m_s=limits.max_speed_m_s,
+        rmax_rad_s=limits.max_yaw_rate_rad_s,
+        max_accel_m_s2=limits.max_accel_m_s2,
+    )
 
-    Args:
-        p: Vehicle position NED, m.
-        vel: Measured vehicle velocity NED, m/s.
-        obst_pos: Obstacle centres, flat (x0, y0, z0, x1, ...).
-        obst_vel: Obstacle velocities, flat like ``obst_pos``.
-        radius: Zone radii, m.
-        tau_s: Assumed velocity time constant.
-        g1: Gain of psi1 = dh/dt + g1 h.
-        g2: Gain of d(psi1)/dt + g2 psi1 >= 0.
 
-    Returns:
-        One ``(nx, ny, nz, b, |n|^2)`` per obstacle (degenerate ones with n = 0 omitted).
+class DefaultLaw(KernelLaw):
+    """The default law: `HolonomicBLF`, then this module's filter, in one kernel call.
+
+    The same as ``SafetyFilter(HolonomicBLF(params, limits), safety, limits)``, bit for bit,
+    with one call into the kernel per tick instead of two passes.
     """
-    out: list[tuple[float, float, float, float, float]] = []
-    half_g1g2 = 0.5 * g1 * g2
-    g12 = g1 + g2
-    px, py, pz = p
-    vx, vy, vz = vel
-    j = 0
-    for r in radius:
-        nx, ny, nz = px - obst_pos[j], py - obst_pos[j + 1], pz - obst_pos[j + 2]
-        wx, wy, wz = vx - obst_vel[j], vy - obst_vel[j + 1], vz - obst_vel[j + 2]
-        j += 3
-        nn = nx * nx + ny * ny + nz * nz
-        if nn <= 1e-18:
-            continue  # at the centre no direction increases h; the inner law's escape handles it
-        b = (
-            nx * vx
-            + ny * vy
-            + nz * vz
-            - tau_s
-            * (
-                wx * wx
-                + wy * wy
-                + wz * wz
-                + g12 * (nx * wx + ny * wy + nz * wz)
-                + half_g1g2 * (nn - r * r)
-            )
-        )
-        out.append((nx, ny, nz, b, nn))
-    return out
 
+    name = "holonomic+cbf"
 
-def halfspaces_numpy(
-    p: FloatArray,
-    vel: FloatArray,
-    obstacles: Obstacles,
-    *,
-    tau_s: float,
-    g1: float,
-    g2: float,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Vectorised twin of `halfspaces_scalar`.
+    def __init__(
+        self,
+        params: HolonomicParams | None = None,
+        safety: SafetyParams | None = None,
+        limits: VehicleLimits | None = None,
+        *,
+        backend: str = "auto",
+    ) -> None:
+        """Build the law.
 
-    Args:
-        p: Vehicle position NED, m.
-        vel: Measured vehicle velocity NED, m/s.
-        obstacles: The obstacles.
-        tau_s: Assumed velocity time constant.
-        g1: Gain of psi1.
-        g2: Gain of the second condition.
+        Args:
+            params: Parameters of the holonomic BLF (defaults: `HolonomicParams()`).
+            safety: Parameters of the filter (defaults: `SafetyParams()`).
+            limits: Vehicle limits of the law and the filter (defaults: `VehicleLimits()`).
+            backend: ``auto``, ``python`` or ``compiled`` (see `kernel.kernel_for`).
+        """
+        self._safety = safety or SafetyParams()
+        super().__init__(params or HolonomicParams(), limits or VehicleLimits(), backend)
 
-    Returns:
-        (normals n, shape (m, 3); bounds b, shape (m,); |n|^2, shape (m,)) for every obstacle,
-        degenerate ones (n = 0) included with |n|^2 = 0 (the caller drops them).
-    """
-    n, nn, ne = row_products(p, obstacles)
-    w = vel - obstacles.vel_ned_m_s
-    nv = n @ vel
-    nw = nv - ne
-    ww = rowdot(w, w)
-    h = nn - obstacles.radius_m**2
-    b = nv - tau_s * (ww + (g1 + g2) * nw + 0.5 * g1 * g2 * h)
-    return n, b, nn
+    @property
+    def safety(self) -> SafetyParams:
+        """Parameters of the filter."""
+        return self._safety
 
+    @safety.setter
+    def safety(self, value: SafetyParams) -> None:
+        self._safety = value
+        self._prm = None
 
-def project_cyclic(
-    u: list[float],
-    halfspaces: Sequence[Sequence[float]],
-    sweeps: int,
-) -> tuple[list[float], bool]:
-    """Move ``u`` into the intersection of half-spaces n.u >= b by cyclic projection.
-
-    Returns:
-        (corrected command, True if it changed).
-    """
-    out, changed, _ = _project_cyclic_path(u, halfspaces, sweeps)
-    return out, changed
-
-
-def _project_cyclic_path(
-    u: list[float],
-    halfspaces: Sequence[Sequence[float]],
-    sweeps: int,
-) -> tuple[list[float], bool, float]:
-    """`project_cyclic` that also returns the path length travelled by u (sum of steps)."""
-    ux, uy, uz = u
-    changed = False
-    path = 0.0
-    for _ in range(sweeps):
-        moved = False
-        for nx, ny, nz, b, nn in halfspaces:
-            gap = b - (nx * ux + ny * uy + nz * uz)
-            if gap > 0.0:
-                k = gap / nn
-                ux += k * nx
-                uy += k * ny
-                uz += k * nz
-                path += gap / math.sqrt(nn)
-                moved = True
-        if not moved:
-            break
-        changed = True
-    return [ux, uy, uz], changed, path
+    def _pack(self) -> FloatArray:
+        return _filter_params(self._safety, self.limits, super()._pack())
 
 
 class SafetyFilter(Generic[M]):
     """Wrap any `ControlLaw`: lag-aware CBF correction, then speed/accel/yaw-rate limits.
 
-    See the module docstring for the correction and the state/inputs/outputs header.
+    See the module docstring for the correction and the state/inputs/outputs header. The
+    filter runs the kernel's functions as plain Python.
     """
 
     def __init__(
@@ -256,20 +169,16 @@ class SafetyFilter(Generic[M]):
         self.params = params or SafetyParams()
         self.limits = limits or VehicleLimits()
         self.name = f"{inner.name}+cbf"
-        tau = self.params.tau_s
-        self.tau_s = self.limits.tau_s if tau is None else tau
-        self._packed_key: tuple[object, ...] = ()
-        self._packed: FloatArray = np.zeros(0)
-        self._kernel = (
-            kernel.load_kernel()
-            if self.params.compiled and isinstance(inner, HolonomicBLF)
-            else None
-        )
+        self._key: tuple[object, ...] = ()
+        self._prm: list[float] = []
 
-    @property
-    def backend(self) -> str:
-        """How the default law is evaluated: ``compiled`` (numba kernel) or ``python``."""
-        return "compiled" if self._kernel is not None and self.params.compiled else "python"
+    def _packed(self) -> list[float]:
+        if not (self._key and self._key[0] is self.params and self._key[1] is self.limits):
+            prm = np.zeros(kernel.N_PARAMS)
+            prm[kernel.P_MAX_ABS] = MAX_ABS_INPUT
+            self._prm = _filter_params(self.params, self.limits, prm).tolist()
+            self._key = (self.params, self.limits)
+        return self._prm
 
     def initial_memory(self, state: VehicleState, goal: Goal) -> M:
         """The inner law's initial memory."""
@@ -284,217 +193,49 @@ class SafetyFilter(Generic[M]):
         dt_s: float,
     ) -> tuple[ControlOutput, M]:
         """Evaluate the inner law, then correct and limit its command."""
-        if (
-            self._kernel is not None
-            and self.params.compiled
-            and isinstance(self.inner, HolonomicBLF)
-            and isinstance(memory, HolonomicMemory)
-        ):
-            # The default law in one compiled call; None for inputs the kernel cannot take.
-            fast = self._step_kernel(self.inner, memory, state, obstacles, goal)
-            if fast is not None:
-                return fast[0], cast(M, fast[1])
         out, new_memory = self.inner.step(memory, state, obstacles, goal, dt_s)
         diag = out.diagnostics
         if diag.phase in ("invalid_input", "numeric_fallback"):
             return out, new_memory
-        cmd = out.command
-        inp = prepare_inputs(state, obstacles, goal, self.params.numpy_min_obstacles)
-        u = cmd.vel_ned_m_s.tolist()
-        if inp is None or not all(math.isfinite(x) for x in (*u, cmd.yaw_rate_rad_s)):
-            return hover_output(obstacles.count, "invalid_input"), new_memory
-        u, yaw_rate, added = self.filter_command(u, cmd.yaw_rate_rad_s, inp)
-        if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
-            return hover_output(obstacles.count, "numeric_fallback"), new_memory
-        if not added:
+        check_shapes(state, obstacles, goal)
+        m = obstacles.count
+        prm = self._packed()
+        f64 = np.float64
+        p = np.asarray(state.pos_ned_m, f64).tolist()
+        vel = np.asarray(state.vel_ned_m_s, f64).tolist()
+        op = np.asarray(obstacles.pos_ned_m, f64).ravel().tolist()
+        ov = np.asarray(obstacles.vel_ned_m_s, f64).ravel().tolist()
+        rad = np.asarray(obstacles.radius_m, f64).tolist()
+        ux, uy, uz = np.asarray(out.command.vel_ned_m_s, f64).tolist()
+        yaw_rate = float(out.command.yaw_rate_rad_s)
+        g = np.asarray(goal.pos_ned_m, f64).tolist()
+        if not (
+            kernel.inputs_valid(
+                p, vel, g, float(state.yaw_rad), float(goal.yaw_rad), op, ov, rad, MAX_ABS_INPUT
+            )
+            and math.isfinite(ux + uy + uz + yaw_rate)
+        ):
+            return hover_output(m, "invalid_input"), new_memory
+        rows: Any = [0.0] * (kernel.ROW * m)
+        count = kernel.sphere_rows(p, vel, op, ov, rad, prm, rows)
+        ux, uy, uz, yaw_rate, mask = kernel.filter_command(
+            ux, uy, uz, yaw_rate, vel, rows, count, prm
+        )
+        if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz)):
+            return hover_output(m, "numeric_fallback"), new_memory
+        if not mask:
             return out, new_memory
         return (
             ControlOutput(
-                VelocityCommand(np.array(u), yaw_rate),
+                VelocityCommand(np.array((ux, uy, uz)), yaw_rate),
                 Diagnostics(
                     v1=diag.v1,
                     h=diag.h,
                     alpha_star_rad=diag.alpha_star_rad,
                     theta_star_rad=diag.theta_star_rad,
-                    limits_active=diag.limits_active | added,
+                    limits_active=diag.limits_active | LIMIT_SETS[mask],
                     phase=diag.phase,
                 ),
             ),
             new_memory,
         )
-
-    def _step_kernel(
-        self,
-        inner: HolonomicBLF,
-        memory: HolonomicMemory,
-        state: VehicleState,
-        obstacles: Obstacles,
-        goal: Goal,
-    ) -> tuple[ControlOutput, HolonomicMemory] | None:
-        """The default law through the compiled kernel; None if the inputs need the reference.
-
-        The kernel reads exactly three components per vector and (m, 3) obstacle rows without
-        bounds checks, so shapes are checked here; arrays it cannot take (not float64) go to
-        the Python reference, which converts them.
-        """
-        fn = self._kernel
-        if fn is None:
-            return None
-        m = obstacles.count
-        p, vel, g = state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m
-        op, ov, rad = obstacles.pos_ned_m, obstacles.vel_ned_m_s, obstacles.radius_m
-        if not (
-            p.shape == _SHAPE3
-            and vel.shape == _SHAPE3
-            and g.shape == _SHAPE3
-            and op.shape == (m, 3)
-            and ov.shape == (m, 3)
-        ):
-            return None
-        # Identity, not equality: comparing four dataclasses field by field costs ~1 us a tick.
-        key = self._packed_key
-        prm = self._packed
-        if not (
-            key
-            and key[0] is inner.params
-            and key[1] is inner.limits
-            and key[2] is self.params
-            and key[3] is self.limits
-            and key[4] == self.tau_s
-        ):
-            lim, inner_lim = self.limits, inner.limits
-            prm = self._packed = kernel.pack_params(
-                inner.params,
-                law_vmax_m_s=inner_lim.max_speed_m_s,
-                law_rmax_rad_s=inner_lim.max_yaw_rate_rad_s,
-                safety=self.params,
-                tau_s=self.tau_s,
-                vmax_m_s=lim.max_speed_m_s,
-                rmax_rad_s=lim.max_yaw_rate_rad_s,
-                max_accel_m_s2=lim.max_accel_m_s2,
-                max_abs_input=MAX_ABS_INPUT,
-            )
-            self._packed_key = (inner.params, inner.limits, self.params, self.limits, self.tau_s)
-        out = np.empty(kernel.N_OUT)
-        h = np.empty(m)
-        try:
-            code = fn(p, vel, g, state.yaw_rad, goal.yaw_rad, op, ov, rad, prm,
-                      memory.captured, out, h)  # fmt: skip
-        except TypeError:  # e.g. integer arrays: numba takes float64 only
-            return None
-        status = code & _STATUS_MASK
-        if status >= kernel.ST_INVALID:
-            return hover_output(m, kernel.PHASES[status]), memory
-        diag = Diagnostics(
-            float(out[kernel.O_V1]),
-            h,
-            math.nan,
-            math.nan,
-            _LIMIT_SETS[code >> kernel.LIMIT_SHIFT],
-            kernel.PHASES[status],
-        )
-        new_memory = _CAPTURED if code & kernel.CAPTURED_BIT else _FREE
-        return (
-            ControlOutput(VelocityCommand(out[:3], float(out[kernel.O_YAW_RATE])), diag),
-            new_memory,
-        )
-
-    def _clip(
-        self, u: list[float], yaw_rate_rad_s: float, vel: list[float], added: set[str]
-    ) -> tuple[list[float], float]:
-        """Optional acceleration clip, then speed and yaw-rate clips (names into ``added``)."""
-        lim = self.limits
-        if self.params.clip_accel:
-            dmax = lim.max_accel_m_s2 * self.tau_s
-            d = [u[0] - vel[0], u[1] - vel[1], u[2] - vel[2]]
-            dn = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-            if dn > dmax:
-                k = dmax / dn
-                u = [vel[0] + k * d[0], vel[1] + k * d[1], vel[2] + k * d[2]]
-                added.add("accel")
-        speed = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-        if speed > lim.max_speed_m_s:
-            k = lim.max_speed_m_s / speed
-            u = [u[0] * k, u[1] * k, u[2] * k]
-            added.add("speed")
-        if abs(yaw_rate_rad_s) > lim.max_yaw_rate_rad_s:
-            yaw_rate_rad_s = math.copysign(lim.max_yaw_rate_rad_s, yaw_rate_rad_s)
-            added.add("yaw_rate")
-        return u, yaw_rate_rad_s
-
-    def filter_command(
-        self,
-        u: list[float],
-        yaw_rate_rad_s: float,
-        inp: Inputs,
-    ) -> tuple[list[float], float, frozenset[str]]:
-        """Float-level core: correct ``u`` for every obstacle, then clip.
-
-        Returns:
-            (command, yaw rate, names of the corrections that changed it).
-        """
-        prm = self.params
-        added: set[str] = set()
-        p, vel, obstacles = inp.p, inp.vel, inp.obstacles
-        m = obstacles.count
-        if m:
-            if m >= prm.numpy_min_obstacles:
-                u, changed = self._project_many(u, p, vel, obstacles)
-            else:
-                op, ov, rad = inp.obst_pos, inp.obst_vel, inp.radius
-                if op is None or ov is None or rad is None:
-                    op = obstacles.pos_ned_m.tolist()
-                    ov = obstacles.vel_ned_m_s.tolist()
-                    rad = obstacles.radius_m.tolist()
-                hs = halfspaces_scalar(
-                    p, vel, op, ov, rad, tau_s=self.tau_s, g1=prm.g1_per_s, g2=prm.g2_per_s
-                )
-                u, changed = project_cyclic(u, hs, prm.sweeps)
-            if changed:
-                added.add("cbf")
-        u, yaw_rate_rad_s = self._clip(u, yaw_rate_rad_s, vel, added)
-        return u, yaw_rate_rad_s, frozenset(added)
-
-    def _project_many(
-        self,
-        u: list[float],
-        p: list[float],
-        vel: list[float],
-        obstacles: Obstacles,
-    ) -> tuple[list[float], bool]:
-        """Numpy path for many obstacles: project only on the rows that can bind.
-
-        Row i's gap b_i - n_i.u changes by at most |n_i| * (path length of u), so rows with
-        gap_i(u0) < -|n_i| * slack cannot become violated while u travels less than ``slack``:
-        they are skipped, and the scalar projection runs on the few near rows. If u travelled
-        farther, the projection is redone with a larger slack, so the result is exactly the
-        one of projecting on every row (the scalar path).
-        """
-        prm = self.params
-        n, b, nn = halfspaces_numpy(
-            np.array(p),
-            np.array(vel),
-            obstacles,
-            tau_s=self.tau_s,
-            g1=prm.g1_per_s,
-            g2=prm.g2_per_s,
-        )
-        gap = b - n @ np.array(u)
-        valid = nn > 1e-18
-        violated = valid & (gap > 0.0)
-        if not bool(violated.any()):
-            return u, False
-        norm = np.sqrt(nn)
-        n_valid = int(np.count_nonzero(valid))
-        # Start from the largest single correction (a lower bound on the path length).
-        slack = 1.5 * float((gap[violated] / norm[violated]).max())
-        while True:
-            keep = valid & (gap > norm * -slack)  # (-norm) * slack == norm * (-slack): one pass
-            # Rows as tuples via a C-level zip of column lists: several times cheaper than
-            # column_stack(...).tolist() for a few dozen rows.
-            idx = np.flatnonzero(keep)
-            table = list(zip(*n[idx].T.tolist(), b[idx].tolist(), nn[idx].tolist(), strict=True))
-            out, changed, path = _project_cyclic_path(u, table, prm.sweeps)
-            if path <= slack or idx.shape[0] == n_valid:
-                return out, changed
-            slack = 2.0 * path

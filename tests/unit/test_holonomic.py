@@ -9,14 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.control.base import VehicleLimits
-from companion.control.holonomic import (
-    HolonomicBLF,
-    HolonomicMemory,
-    HolonomicParams,
-    blf_field_numpy,
-    blf_field_scalar,
-)
+from companion.control import kernel
+from companion.control.base import MAX_ABS_INPUT, VehicleLimits
+from companion.control.holonomic import HolonomicBLF, HolonomicMemory, HolonomicParams
 from companion.scenario import Linear, ScriptedObstacle, Static
 from companion.sim import KinematicPlant, SimConfig, simulate
 from companion.types import Goal, Obstacles, VehicleState, vec3
@@ -36,15 +31,24 @@ def _obstacles(pos, vel, radius) -> Obstacles:
 DEFAULT = HolonomicParams()
 
 
-def _field(p, g, obs: Obstacles, params=DEFAULT):
-    return blf_field_scalar(
-        list(p),
-        list(g),
-        obs.pos_ned_m.ravel().tolist(),
-        obs.vel_ned_m_s.ravel().tolist(),
-        obs.radius_m.tolist(),
-        params=params,
-    )
+class Field:
+    """The BLF field at one point, from the kernel's `blf_field` (plain Python)."""
+
+    def __init__(self, p, g, obs: Obstacles, params: HolonomicParams) -> None:
+        prm = kernel.pack_params(
+            params, law_vmax_m_s=3.0, law_rmax_rad_s=1.5, max_abs_input=MAX_ABS_INPUT
+        ).tolist()
+        h = [0.0] * obs.count
+        v1, gx, gy, gz, _, _, _, s_obst, floored, deepest = kernel.blf_field(
+            list(map(float, p)), list(map(float, g)), obs.pos_ned_m.ravel().tolist(),
+            obs.vel_ned_m_s.ravel().tolist(), obs.radius_m.tolist(), prm, h,
+        )  # fmt: skip
+        self.v1, self.grad, self.s_obst = v1, (gx, gy, gz), s_obst
+        self.h, self.floored, self.deepest = h, floored, deepest
+
+
+def _field(p, g, obs: Obstacles, params=DEFAULT) -> Field:
+    return Field(p, g, obs, params)
 
 
 def _state(p, yaw=0.0) -> VehicleState:
@@ -140,34 +144,12 @@ def test_closed_loop_decrease_of_v_does_not_depend_on_obstacle_motion():
         np.testing.assert_allclose(vdot, -prm.speed_gain * vbar * s, rtol=1e-9, atol=1e-9)
 
 
-def test_scalar_and_numpy_paths_agree():
-    rng = np.random.default_rng(11)
-    prm = HolonomicParams()
-    for m in (1, 3, 10, 60):
-        g = np.zeros(3)
-        p = rng.uniform(-5, 5, size=3)
-        obs = _random_obstacles(rng, m, g, p)
-        a = _field(p, g, obs, prm)
-        b = blf_field_numpy(p, g, obs, prm)
-        np.testing.assert_allclose(a.v1, b.v1, rtol=1e-12)
-        np.testing.assert_allclose(a.grad, b.grad, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(a.s_obst, b.s_obst, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(a.h, b.h, rtol=1e-12)
-        assert a.floored == b.floored
-        scalar = HolonomicBLF(HolonomicParams(numpy_min_obstacles=10**9))
-        vector = HolonomicBLF(HolonomicParams(numpy_min_obstacles=1))
-        oa, _ = scalar.step(HolonomicMemory(), _state(p), obs, Goal(g), 0.02)
-        ob, _ = vector.step(HolonomicMemory(), _state(p), obs, Goal(g), 0.02)
-        np.testing.assert_allclose(oa.command.vel_ned_m_s, ob.command.vel_ned_m_s, rtol=1e-10)
-        assert oa.diagnostics.phase == ob.diagnostics.phase
-
-
-def test_scalar_and_numpy_paths_pick_the_same_deepest_zone():
+def test_the_deepest_zone_is_the_most_penetrated_one():
     obs = _obstacles([[0, 0, 0], [0.5, 0, 0]], np.zeros((2, 3)), [1.0, 1.0])
     p = np.array([0.4, 0.0, 0.0])
-    a = _field(p, np.array([5.0, 0, 0]), obs)
-    b = blf_field_numpy(p, np.array([5.0, 0, 0]), obs, HolonomicParams())
-    assert a.deepest == b.deepest == 1
+    f = _field(p, np.array([5.0, 0, 0]), obs)
+    assert f.deepest == 1  # h/R^2: -0.84 in zone 0, -0.99 in zone 1
+    np.testing.assert_allclose(f.h, [0.16 - 1.0, 0.01 - 1.0])
 
 
 def test_inside_a_zone_the_law_escapes_away_from_the_centre():
@@ -337,9 +319,9 @@ def test_command_is_always_finite_and_within_limits(p, g, yaw, obst, near):
 def test_exact_head_on_obstacle_is_passed_by_the_saddle_side_step(with_filter):
     # Obstacle exactly on the start-goal line, coming head-on: without the side-step the
     # gradient flow only retreats along the line (a saddle of V) and chatters into the zone.
-    from companion.control.safety import SafetyFilter
+    from companion.control.safety import DefaultLaw
 
-    law = SafetyFilter(HolonomicBLF()) if with_filter else HolonomicBLF()
+    law = DefaultLaw() if with_filter else HolonomicBLF()
     obs = [ScriptedObstacle("o", 0.8, Linear((-3.0, 0.0, 0.0), (-0.6, 0.0, 0.0)))]
     res = simulate(law, _state([-8, 0, 0]), Goal(vec3(0, 0, 0)), obs, SimConfig(max_duration_s=30))
     assert res.summary.collisions == 0
@@ -354,7 +336,7 @@ def test_exact_head_on_obstacle_is_passed_by_the_saddle_side_step(with_filter):
 
 
 @pytest.mark.parametrize("law_name", ["holonomic", "default"])
-@pytest.mark.parametrize("m", [0, 2, 40])  # the scalar and the numpy paths
+@pytest.mark.parametrize("m", [0, 2, 40])
 @pytest.mark.parametrize("where", ["position", "velocity", "goal", "obstacle"])
 def test_huge_finite_inputs_give_a_hover_not_an_exception(law_name: str, m: int, where: str):
     # |x| ~ 1e300 is finite, but its square overflows: the law must refuse it like NaN.
@@ -382,11 +364,11 @@ def test_huge_finite_inputs_give_a_hover_not_an_exception(law_name: str, m: int,
     np.testing.assert_array_equal(out.command.vel_ned_m_s, 0.0)
 
 
-@pytest.mark.parametrize("numpy_from", [1, 10**9])
-def test_zero_radius_obstacle_on_the_goal_without_margin_is_finite(numpy_from: int) -> None:
+@pytest.mark.parametrize("backend", ["python", "auto"])
+def test_zero_radius_obstacle_on_the_goal_without_margin_is_finite(backend: str) -> None:
     # Found by the kernel's hypothesis test: the goal clearance hg is exactly 0 here, and the
     # law divided by it (ZeroDivisionError) before hg <= 0 took the "no barrier" branch.
-    law = HolonomicBLF(HolonomicParams(goal_margin_m=0.0, numpy_min_obstacles=numpy_from))
+    law = HolonomicBLF(HolonomicParams(goal_margin_m=0.0), backend=backend)
     goal = Goal(vec3(1.0, 0.0, 0.0))
     state = VehicleState(vec3(0.0, 0.0, 0.0), vec3(0.0, 0.0, 0.0), 0.0)
     obs = Obstacles(np.array([[1.0, 0.0, 0.0]] * 2), np.zeros((2, 3)), np.zeros(2))

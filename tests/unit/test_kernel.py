@@ -1,9 +1,9 @@
-"""The compiled kernel of the default law against its pure-Python reference.
+"""The default law's one implementation (`companion.control.kernel`) on both of its backends.
 
-The reference is `SafetyFilter` with ``compiled=False`` on its scalar path (numpy thresholds
-out of reach), which test_safety.py checks against the generic wrapper path. The kernel is a
-line-by-line port, so the two must agree bit for bit: command, yaw rate, V, h, phase, limits
-and memory.
+The same functions run as plain Python and, where numba is installed, compiled. Both follow IEEE
+arithmetic in the order written, so they must agree bit for bit: command, yaw rate, V, h, phase,
+limits and memory, in every phase and for every limit. `SafetyFilter` behind the holonomic law
+runs the filter's functions in a second pass and must give the default law's answer exactly.
 """
 
 from __future__ import annotations
@@ -22,34 +22,33 @@ from companion.control import kernel
 from companion.control.base import VehicleLimits
 from companion.control.holonomic import HolonomicBLF, HolonomicMemory, HolonomicParams
 from companion.control.registry import build_law
-from companion.control.safety import SafetyFilter, SafetyParams
+from companion.control.safety import DefaultLaw, SafetyFilter, SafetyParams
+from companion.errors import DependencyError
 from companion.types import Goal, Obstacles, VehicleState, vec3
 
-NEVER = 10**9
+HAVE_NUMBA = kernel.load_compiled() is not None
+needs_numba = pytest.mark.skipif(not HAVE_NUMBA, reason="numba not importable")
+BACKENDS = ["python", pytest.param("compiled", marks=needs_numba)]
 
-pytestmark = pytest.mark.skipif(kernel.load_kernel() is None, reason="numba not importable")
 
-
-def _pair(
+def _laws(
     law: HolonomicParams | None = None,
     safety: SafetyParams | None = None,
     limits: VehicleLimits | None = None,
-) -> tuple[SafetyFilter, SafetyFilter]:
+) -> list[object]:
+    """The default law on every available backend, then SafetyFilter(HolonomicBLF)."""
     law = law or HolonomicParams()
     safety = safety or SafetyParams()
     lim = limits or VehicleLimits()
-    compiled = SafetyFilter(HolonomicBLF(law, lim), safety, lim)
-    ref_law = HolonomicParams(**{**_fields(law), "numpy_min_obstacles": NEVER})
-    ref_safety = SafetyParams(
-        **{**_fields(safety), "numpy_min_obstacles": NEVER, "compiled": False}
-    )
-    reference = SafetyFilter(HolonomicBLF(ref_law, lim), ref_safety, lim)
-    assert compiled.backend == "compiled" and reference.backend == "python"
-    return compiled, reference
+    backends = ["python", "compiled"] if HAVE_NUMBA else ["python"]
+    out: list[object] = [DefaultLaw(law, safety, lim, backend=b) for b in backends]
+    out.append(SafetyFilter(HolonomicBLF(law, lim, backend="python"), safety, lim))
+    return out
 
 
-def _fields(obj: object) -> dict[str, object]:
-    return {name: getattr(obj, name) for name in obj.__dataclass_fields__}  # type: ignore[attr-defined]
+def _holonomic(law: HolonomicParams | None = None) -> list[HolonomicBLF]:
+    backends = ["python", "compiled"] if HAVE_NUMBA else ["python"]
+    return [HolonomicBLF(law, backend=b) for b in backends]
 
 
 def _assert_same(a, b) -> None:
@@ -64,8 +63,15 @@ def _assert_same(a, b) -> None:
     assert ma == mb
 
 
-def _step(law: SafetyFilter, state, obs, goal, captured: bool):
+def _step(law, state, obs, goal, captured: bool):
     return law.step(HolonomicMemory(captured), state, obs, goal, 0.02)
+
+
+def _all_same(laws, state, obs, goal, captured: bool):
+    first = _step(laws[0], state, obs, goal, captured)
+    for law in laws[1:]:
+        _assert_same(first, _step(law, state, obs, goal, captured))
+    return first
 
 
 coord = st.floats(-30.0, 30.0, allow_nan=False)
@@ -89,32 +95,34 @@ vel = st.tuples(speed, speed, speed)
     margin=st.sampled_from([0.0, 0.75]),
     side=st.sampled_from([0.0, 0.5]),
 )
-def test_compiled_kernel_equals_the_python_reference(
+def test_every_backend_and_the_generic_filter_give_the_same_bits(
     p, v, g, yaw, goal_yaw, obst, at_centre, near_goal, captured, clip_accel, margin, side
 ) -> None:
     if near_goal:
         p = (g[0] + 0.1, g[1], g[2])  # inside the capture/release radii
     if at_centre and obst:
         obst[0] = (p, obst[0][1], obst[0][2])  # vehicle exactly at a centre: escape fallback
-    compiled, reference = _pair(
-        HolonomicParams(goal_margin_m=margin, saddle_side_speed_m_s=side),
-        SafetyParams(clip_accel=clip_accel),
-    )
+    law = HolonomicParams(goal_margin_m=margin, saddle_side_speed_m_s=side)
     obs = Obstacles(
         np.array([o[0] for o in obst], dtype=float).reshape(-1, 3),
         np.array([o[1] for o in obst], dtype=float).reshape(-1, 3),
         np.array([o[2] for o in obst], dtype=float),
     )
     state, goal = VehicleState(np.array(p), np.array(v), yaw), Goal(np.array(g), goal_yaw)
-    _assert_same(
-        _step(compiled, state, obs, goal, captured), _step(reference, state, obs, goal, captured)
-    )
+    out, _ = _all_same(_laws(law, SafetyParams(clip_accel=clip_accel)), state, obs, goal, captured)
+    _all_same(_holonomic(law), state, obs, goal, captured)
+    # Never NaN, never beyond the limits (v1 may be nan: undefined inside a zone).
+    lim = VehicleLimits()
+    assert np.isfinite(out.command.vel_ned_m_s).all()
+    assert np.linalg.norm(out.command.vel_ned_m_s) <= lim.max_speed_m_s + 1e-9
+    assert abs(out.command.yaw_rate_rad_s) <= lim.max_yaw_rate_rad_s
 
 
 def test_every_phase_and_limit_is_reached_and_agrees() -> None:
     """A seeded sweep that must visit each phase and limit (else the comparison proves little)."""
     rng = np.random.default_rng(7)
-    compiled, reference = _pair(safety=SafetyParams(clip_accel=True))
+    laws = _laws(safety=SafetyParams(clip_accel=True))
+    holonomic = _holonomic()
     seen_phases: set[str] = set()
     seen_limits: set[str] = set()
     for _ in range(3000):
@@ -132,10 +140,10 @@ def test_every_phase_and_limit_is_reached_and_agrees() -> None:
         state = VehicleState(p, rng.uniform(-4, 4, 3), float(rng.uniform(-4, 4)))
         goal = Goal(g, float(rng.uniform(-4, 4)))
         captured = bool(rng.random() < 0.5)
-        a = _step(compiled, state, obs, goal, captured)
-        _assert_same(a, _step(reference, state, obs, goal, captured))
-        seen_phases.add(a[0].diagnostics.phase)
-        seen_limits |= a[0].diagnostics.limits_active
+        out, _ = _all_same(laws, state, obs, goal, captured)
+        _all_same(holonomic, state, obs, goal, captured)
+        seen_phases.add(out.diagnostics.phase)
+        seen_limits |= out.diagnostics.limits_active
     assert seen_phases >= {"navigate", "captured", "goal_yield", "escape"}
     assert seen_limits >= {"speed", "yaw_rate", "compensation", "saddle", "cbf", "accel"}
 
@@ -153,8 +161,7 @@ def test_every_phase_and_limit_is_reached_and_agrees() -> None:
         ("yaw", math.nan),
     ],
 )
-def test_invalid_inputs_give_the_reference_hover(where: str, value: float) -> None:
-    compiled, reference = _pair()
+def test_invalid_inputs_give_a_hover_on_every_backend(where: str, value: float) -> None:
     p, v = vec3(1.0, 2.0, -3.0), vec3(0.5, 0.0, 0.0)
     op, ov, rad = np.array([[4.0, 2.0, -3.0], [0.0, 9.0, 1.0]]), np.zeros((2, 3)), np.ones(2)
     yaw = 0.2
@@ -171,62 +178,81 @@ def test_invalid_inputs_give_the_reference_hover(where: str, value: float) -> No
     else:
         yaw = value
     state, goal, obs = VehicleState(p, v, yaw), Goal(vec3(9.0, 0.0, -3.0)), Obstacles(op, ov, rad)
-    a = _step(compiled, state, obs, goal, False)
-    b = _step(reference, state, obs, goal, False)
-    assert a[0].diagnostics.phase == b[0].diagnostics.phase == "invalid_input"
-    np.testing.assert_array_equal(a[0].command.vel_ned_m_s, np.zeros(3))
-    assert a[0].diagnostics.limits_active == b[0].diagnostics.limits_active
-    assert np.isnan(a[0].diagnostics.h).all() and a[0].diagnostics.h.shape == (2,)
+    for law in [*_laws(), *_holonomic()]:
+        out, memory = _step(law, state, obs, goal, False)
+        assert out.diagnostics.phase == "invalid_input"
+        np.testing.assert_array_equal(out.command.vel_ned_m_s, np.zeros(3))
+        assert out.diagnostics.limits_active == frozenset({"invalid_input"})
+        assert np.isnan(out.diagnostics.h).all() and out.diagnostics.h.shape == (2,)
+        assert memory == HolonomicMemory(False)
 
 
-def test_arrays_the_kernel_cannot_take_go_to_the_reference() -> None:
-    """Integer or non-contiguous arrays: same answer as the reference, no crash."""
-    compiled, reference = _pair()
+def test_integer_and_strided_arrays_give_the_same_answer() -> None:
     big = np.arange(18.0).reshape(3, 6) - 4.0
-    obs = Obstacles(big[:, ::2], np.zeros((3, 3)), np.array([0.5, 0.6, 0.7]))  # strided view
+    strided = Obstacles(big[:, ::2], np.zeros((3, 3)), np.array([0.5, 0.6, 0.7]))
     state = VehicleState(np.array([0, 0, -2]), np.array([1, 0, 0]), 0)  # integer arrays
     goal = Goal(np.array([10, 0, -2]), 0)
-    _assert_same(
-        _step(compiled, state, obs, goal, False), _step(reference, state, obs, goal, False)
-    )
+    first = _all_same(_laws(), state, strided, goal, False)
+    floats = VehicleState(vec3(0, 0, -2), vec3(1, 0, 0), 0.0)
+    copied = Obstacles(np.ascontiguousarray(big[:, ::2]), np.zeros((3, 3)), strided.radius_m)
+    _assert_same(first, _step(_laws()[0], floats, copied, Goal(vec3(10, 0, -2)), False))
 
 
-def test_wrong_shapes_are_not_read_out_of_bounds() -> None:
-    """The kernel does no bounds checks, so bad shapes must never reach it."""
-    compiled, reference = _pair()
-    state = VehicleState(np.zeros(2), np.zeros(3), 0.0)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_wrong_shapes_are_refused_not_read_out_of_bounds(backend: str) -> None:
+    """The compiled kernel does no bounds checks, so bad shapes must never reach it."""
+    law = DefaultLaw(backend=backend)
     goal = Goal(vec3(1.0, 0.0, 0.0))
-    with pytest.raises(ValueError):
-        _step(reference, state, Obstacles.empty(), goal, False)
-    with pytest.raises(ValueError):
-        _step(compiled, state, Obstacles.empty(), goal, False)
+    with pytest.raises(ValueError, match="3-vectors"):
+        _step(law, VehicleState(np.zeros(2), np.zeros(3), 0.0), Obstacles.empty(), goal, False)
+    two_columns = Obstacles(np.zeros((2, 2)), np.zeros((2, 3)), np.ones(2))
+    with pytest.raises(ValueError, match="3-vectors"):
+        _step(law, VehicleState(np.zeros(3), np.zeros(3), 0.0), two_columns, goal, False)
 
 
-def test_params_changed_after_construction_are_picked_up() -> None:
-    compiled, _ = _pair()
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_params_replaced_after_construction_are_picked_up(backend: str) -> None:
+    law = DefaultLaw(backend=backend)
     state, goal = VehicleState(vec3(0, 0, 0), vec3(0, 0, 0), 0.0), Goal(vec3(20, 0, 0))
-    before = _step(compiled, state, Obstacles.empty(), goal, False)[0].command.vel_ned_m_s
-    compiled.limits = VehicleLimits(max_speed_m_s=0.5)
-    after = _step(compiled, state, Obstacles.empty(), goal, False)[0].command.vel_ned_m_s
+    before = _step(law, state, Obstacles.empty(), goal, False)[0].command.vel_ned_m_s
+    law.limits = VehicleLimits(max_speed_m_s=0.5)
+    after = _step(law, state, Obstacles.empty(), goal, False)[0].command.vel_ned_m_s
     assert np.linalg.norm(before) > 1.0 and np.linalg.norm(after) == pytest.approx(0.5)
+    law.params = HolonomicParams(cruise_speed_m_s=0.2)
+    slow = _step(law, state, Obstacles.empty(), goal, False)[0].command.vel_ned_m_s
+    assert np.linalg.norm(slow) == pytest.approx(0.2, rel=1e-6)
+    law.safety = SafetyParams(clip_accel=True)
+    law.limits = VehicleLimits(max_accel_m_s2=0.25)
+    clipped = _step(law, state, Obstacles.empty(), goal, False)[0]
+    assert "accel" in clipped.diagnostics.limits_active
 
 
-def test_the_default_law_is_compiled_and_can_be_switched_off() -> None:
+@needs_numba
+def test_auto_compiles_where_numba_is_importable_and_python_is_plain() -> None:
     assert build_law("default").backend == "compiled"  # type: ignore[attr-defined]
-    assert build_law("default", safety=SafetyParams(compiled=False)).backend == "python"  # type: ignore[attr-defined]
+    law = build_law("default", safety=SafetyParams(compiled=False))
+    assert law.backend == "python"  # type: ignore[attr-defined]
+    assert law._fn is kernel.default_law  # type: ignore[attr-defined]
 
 
-def test_without_numba_the_law_falls_back_to_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_without_numba_auto_runs_plain_python_and_compiled_is_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     # Fault injection: an installation where numba cannot be imported.
     monkeypatch.setitem(sys.modules, "numba", None)
     monkeypatch.setattr(kernel, "_compiled", [])
-    law = SafetyFilter(HolonomicBLF())
+    law = DefaultLaw(backend="auto")
     assert law.backend == "python"
     state, goal = VehicleState(vec3(0, 0, 0), vec3(0, 0, 0), 0.0), Goal(vec3(5, 0, 0))
     out, _ = law.step(law.initial_memory(state, goal), state, Obstacles.empty(), goal, 0.02)
     assert out.command.vel_ned_m_s[0] > 0.5
+    with pytest.raises(DependencyError, match=r"blf-companion\[fast\]"):
+        DefaultLaw(backend="compiled")
+    with pytest.raises(ValueError, match="unknown backend"):
+        HolonomicBLF(backend="fast")
 
 
+@needs_numba
 def test_a_read_only_install_compiles_in_memory(monkeypatch: pytest.MonkeyPatch) -> None:
     # Fault injection: numba finds no writable cache location (systemd's ProtectSystem=strict
     # without NUMBA_CACHE_DIR) and refuses cache=True.
@@ -243,21 +269,23 @@ def test_a_read_only_install_compiles_in_memory(monkeypatch: pytest.MonkeyPatch)
 
     monkeypatch.setattr(numba, "njit", njit)
     monkeypatch.setattr(kernel, "_compiled", [])
-    fn = kernel.load_kernel()
+    fn = kernel.load_compiled()
     assert fn is not None and calls == [True, False]
-    law = SafetyFilter(HolonomicBLF())
-    assert law.backend == "compiled"
+    assert DefaultLaw(backend="compiled").backend == "compiled"
 
 
 def test_kernel_module_is_pure() -> None:
     """No I/O, clocks or logging in the kernel (ARCHITECTURE.md: pure core)."""
     tree = ast.parse(Path(kernel.__file__).read_text(encoding="utf-8"))
     roots = {
-        alias.name.split(".")[0]
+        alias.name.split(".")[0] if not alias.name.startswith("companion") else alias.name
         for node in ast.walk(tree)
         if isinstance(node, ast.Import | ast.ImportFrom)
         for alias in (
             node.names if isinstance(node, ast.Import) else [ast.alias(node.module or "")]
         )
     }
-    assert roots <= {"__future__", "math", "collections", "typing", "numpy", "numba"}
+    assert roots <= {
+        "__future__", "math", "collections", "typing", "numpy", "numba", "companion.errors",
+        "companion.types",
+    }  # fmt: skip

@@ -9,15 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.control import kernel
 from companion.control.base import VehicleLimits
 from companion.control.holonomic import HolonomicBLF, HolonomicParams
-from companion.control.safety import (
-    SafetyFilter,
-    SafetyParams,
-    halfspaces_numpy,
-    halfspaces_scalar,
-    project_cyclic,
-)
+from companion.control.safety import DefaultLaw, SafetyFilter, SafetyParams
 from companion.scenario import Linear, ScriptedObstacle, Static
 from companion.sim import KinematicPlant, LaggedPlant, SimConfig, simulate
 from companion.types import (
@@ -77,7 +72,7 @@ def test_head_on_the_raw_law_hits_on_the_lagged_plant_and_the_filter_does_not():
     obstacles = [ScriptedObstacle("o", 0.8, Linear((-3.0, 0.0, 0.0), (-0.6, 0.0, 0.0)))]
     cfg = SimConfig(plant=LaggedPlant(), max_duration_s=30.0)
     raw = simulate(HolonomicBLF(), start, goal, obstacles, cfg)
-    safe = simulate(SafetyFilter(HolonomicBLF()), start, goal, obstacles, cfg)
+    safe = simulate(DefaultLaw(), start, goal, obstacles, cfg)
     assert raw.summary.collisions == 1
     assert safe.summary.collisions == 0
     assert safe.summary.min_clearance_m > 0.05
@@ -171,45 +166,57 @@ def test_non_finite_measured_velocity_gives_hover():
     assert not out.command.vel_ned_m_s.any()
 
 
-def test_scalar_and_numpy_half_spaces_and_projections_agree():
+def test_each_row_is_the_cbf_condition_itself():
+    # n.u - b must be the CBF residual d(psi1)/dt + g2 psi1 scaled by tau / 2, for any u:
+    # the rows are exactly the condition of the module docstring, not an approximation.
     rng = np.random.default_rng(9)
-    for m in (1, 5, 40, 300):
+    tau, g1, g2 = 0.4, 1.0, 2.0
+    prm = kernel.pack_filter(
+        np.zeros(kernel.N_PARAMS), SafetyParams(g1_per_s=g1, g2_per_s=g2),
+        tau_s=tau, vmax_m_s=3.0, rmax_rad_s=1.5, max_accel_m_s2=3.0,
+    ).tolist()  # fmt: skip
+    for m in (1, 5, 40):
         p, vel = rng.uniform(-1, 1, size=3), rng.uniform(-2, 2, size=3)
         o = rng.uniform(-8, 8, size=(m, 3))
         eta = rng.uniform(-0.6, 0.6, size=(m, 3))
         r = rng.uniform(0.3, 1.0, size=m)
-        obs = _obs(o, eta, r)
-        hs = halfspaces_scalar(
+        rows = [0.0] * (kernel.ROW * m)
+        count = kernel.sphere_rows(
             p.tolist(),
             vel.tolist(),
             o.ravel().tolist(),
             eta.ravel().tolist(),
             r.tolist(),
-            tau_s=0.4,
-            g1=1.0,
-            g2=2.0,
+            prm,
+            rows,
         )
-        n, b, nn = halfspaces_numpy(p, vel, obs, tau_s=0.4, g1=1.0, g2=2.0)
-        np.testing.assert_allclose(np.array([h[3] for h in hs]), b, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(np.array([h[4] for h in hs]), nn, rtol=1e-12)
-        np.testing.assert_allclose(np.array([h[:3] for h in hs]), n, rtol=1e-12)
-        u0 = rng.uniform(-3, 3, size=3)
-        a = SafetyFilter(ConstantLaw(u0), SafetyParams(numpy_min_obstacles=10**9))
-        v = SafetyFilter(ConstantLaw(u0), SafetyParams(numpy_min_obstacles=1))
-        state = VehicleState(p, vel, 0.0)
-        oa, _ = a.step(0, state, obs, Goal(np.zeros(3)), 0.02)
-        ov, _ = v.step(0, state, obs, Goal(np.zeros(3)), 0.02)
-        np.testing.assert_allclose(oa.command.vel_ned_m_s, ov.command.vel_ned_m_s, rtol=1e-12)
-        assert oa.diagnostics.limits_active == ov.diagnostics.limits_active
+        assert count == m
+        kernel.lag_rows(rows, count, vel.tolist(), tau)
+        table = np.array(rows).reshape(m, kernel.ROW)
+        for _ in range(5):
+            u = rng.uniform(-3, 3, size=3)
+            for i in range(m):
+                n, b = table[i, :3], table[i, 3]
+                res = _cbf_residual(p, vel, u, o[i], eta[i], r[i], tau, g1, g2)
+                np.testing.assert_allclose(n @ u - b, res * tau / 2, rtol=1e-9, atol=1e-9)
+                np.testing.assert_array_equal(n, p - o[i])
+                assert table[i, 4] == pytest.approx(float(n @ n))
+
+
+def test_a_vehicle_at_a_centre_gets_no_row():
+    rows = [0.0] * kernel.ROW
+    prm = [0.0] * kernel.N_PARAMS
+    assert kernel.sphere_rows([1.0, 2.0, 3.0], [0.0] * 3, [1.0, 2.0, 3.0], [0.0] * 3,
+                              [0.5], prm, rows) == 0  # fmt: skip
 
 
 def test_project_cyclic_reports_no_change_when_feasible():
-    u, changed = project_cyclic([1.0, 0.0, 0.0], [(1.0, 0.0, 0.0, 0.5, 1.0)], 3)
-    assert u == [1.0, 0.0, 0.0] and not changed
+    ux, uy, uz, changed = kernel.project_cyclic(1.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.5, 1.0], 1, 3)
+    assert (ux, uy, uz) == (1.0, 0.0, 0.0) and not changed
 
 
 def test_filter_behind_holonomic_law_holds_the_goal_while_an_obstacle_crosses_it_lagged():
-    law = SafetyFilter(HolonomicBLF())
+    law = DefaultLaw()
     start = VehicleState(vec3(0.05, 0, 0), np.zeros(3), 0.0)
     obs = [ScriptedObstacle("o", 0.6, Linear((0.0, -6.0, 0.0), (0.0, 0.5, 0.0)))]
     cfg = SimConfig(plant=LaggedPlant(), max_duration_s=30.0, hold_s=30.0)
@@ -219,7 +226,7 @@ def test_filter_behind_holonomic_law_holds_the_goal_while_an_obstacle_crosses_it
 
 
 def test_filter_on_kinematic_plant_in_static_clutter_keeps_clear():
-    law = SafetyFilter(HolonomicBLF())
+    law = DefaultLaw()
     obs = [
         ScriptedObstacle("a", 0.8, Static((-4.0, 0.1, 0.0))),
         ScriptedObstacle("b", 0.5, Static((-2.0, -0.6, 0.2))),
@@ -258,7 +265,7 @@ def test_default_law_command_is_always_finite_and_within_limits(p, vel, obst, at
     if at_centre and obst:
         obst[0] = (p, obst[0][1], obst[0][2])
     lim = VehicleLimits()
-    law = SafetyFilter(HolonomicBLF(HolonomicParams(), lim), SafetyParams(), lim)
+    law = DefaultLaw(HolonomicParams(), SafetyParams(), lim)
     obs = _obs([o[0] for o in obst], [o[1] for o in obst], [o[2] for o in obst])
     state = VehicleState(np.array(p), np.array(vel), 0.3)
     out, _ = law.step(
