@@ -18,7 +18,15 @@ obstacle-rich flight the bench reads, per tick, from the daemon's flight log:
 * ``old pose``: ticks that used a pose at least half a period old, i.e. that ran just before
   their pose arrived and used the one a period older (these make the p99).
 
-Each rate runs with every combination of ``--phase-lock`` and ``--early-wake`` asked for.
+Each rate runs with every combination of ``--phase-lock``, ``--early-wake`` and ``--backends``
+asked for. Per backend (``controller.backend`` of the mission) the bench also reads:
+
+* ``RSS``: the daemon's resident memory (``VmRSS`` of /proc/PID/status) at the end of the window,
+  and its peak (``VmHWM``);
+* ``start``: process spawn -> the mock's first message from the daemon (interpreter, imports,
+  mission, law, link), to the mock's 10 ms physics step. ``compiled-cold`` runs ``compiled``
+  with an empty ``NUMBA_CACHE_DIR``, so its start includes compiling the kernel; ``compiled``
+  uses a cache filled beforehand (what every start after the first one sees).
 
 The mock's physics (which paces its streams) runs at max(100 Hz, rate), so the pose stream
 really arrives at the rate the daemon requests (at 100 Hz physics a 200 Hz request gives 100 Hz).
@@ -26,7 +34,7 @@ really arrives at the rate the daemon requests (at 100 Hz physics a 200 Hz reque
 period): pose-in->out uses the older of the two, so it cannot go below the split.
 
 Usage: .venv/bin/python bench/bench_latency.py [--rates 50,200] [--phase-lock off,on]
-       [--early-wake off,on] [--window 8] [--json]
+       [--early-wake off,on] [--backends python,compiled-cold,compiled] [--window 8] [--json]
 """
 
 from __future__ import annotations
@@ -85,13 +93,33 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def status_kb(pid: int, key: str) -> int:
+    """A ``kB`` field of /proc/PID/status (VmRSS, VmHWM)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1])
+    raise KeyError(key)
+
+
+def fill_numba_cache(cache_dir: Path) -> None:
+    """Compile the kernel into ``cache_dir`` once, in a process of its own."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
+    code = "from companion.control import kernel; assert kernel.load_compiled() is not None"
+    subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, check=True)
+
+
 def pct(values: list[float], q: float) -> float:
     s = sorted(values)
     return s[min(len(s) - 1, int(q * len(s)))]
 
 
 def run(
-    rate_hz: float, window_s: float, tmp: Path, phase_lock: bool, early_wake: bool
+    rate_hz: float,
+    window_s: float,
+    tmp: Path,
+    phase_lock: bool,
+    early_wake: bool,
+    backend: str = "python",
 ) -> dict[str, Any]:
     scen = scenario(tmp)
     cfg = MockConfig(
@@ -100,28 +128,40 @@ def run(
     )  # fmt: skip
     vehicle = ThreadedMockVehicle(cfg.with_scenario(load_scenario(scen)))
     vehicle.start()
-    tag = f"{int(rate_hz)}_{int(phase_lock)}{int(early_wake)}"
+    tag = f"{int(rate_hz)}_{int(phase_lock)}{int(early_wake)}_{backend}"
     log = tmp / f"log_{tag}.csv"
     mission = {
         "connection": {"url": f"udpout:127.0.0.1:{vehicle.udp_port}"},
         "scenario": str(scen), "engagement": "auto", "takeoff_height_m": 3.0,
         "control": {"rate_hz": rate_hz, "pose_rate_hz": rate_hz, "phase_lock": phase_lock,
                     "early_wake": early_wake},
+        "controller": {"backend": backend.removesuffix("-cold")},
         "flight_log": str(log),
     }  # fmt: skip
+    env = dict(os.environ)
+    if backend == "compiled-cold":
+        env["NUMBA_CACHE_DIR"] = str(tmp / f"numba-cold-{tag}")  # empty: compiles at start
+    elif backend == "compiled":
+        env["NUMBA_CACHE_DIR"] = str(tmp / "numba-warm")
+        if not (tmp / "numba-warm").exists():
+            fill_numba_cache(tmp / "numba-warm")
     mpath = tmp / f"mission_{tag}.yaml"
     mpath.write_text(yaml.safe_dump(mission), encoding="utf-8")
+    spawn = time.perf_counter()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "companion", "run", str(mpath)], cwd=ROOT,
+        [sys.executable, "-m", "companion", "run", str(mpath)], cwd=ROOT, env=env,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
+        vehicle.wait_for(lambda v: v.counters["rx.HEARTBEAT"] > 0, 60.0)
+        start_s = time.perf_counter() - spawn
         vehicle.wait_for(
             lambda v: v.mode_name == "OFFBOARD" and abs(v.truth().vel_ned_m_s[0]) > 0.5, 30.0
         )
         c0, w0 = cpu_s(proc.pid), time.monotonic()
         time.sleep(window_s)  # the measurement window itself
         c1, w1 = cpu_s(proc.pid), time.monotonic()
+        rss_kb, hwm_kb = status_kb(proc.pid, "VmRSS"), status_kb(proc.pid, "VmHWM")
         split_ms = vehicle.call(lambda v: _attitude_split_s(v.streams, rate_hz)) * 1e3
     finally:
         proc.terminate()
@@ -142,6 +182,10 @@ def run(
         "rate_hz": rate_hz,
         "phase_lock": phase_lock,
         "early_wake": early_wake,
+        "backend": backend,
+        "start_s": start_s,
+        "rss_mb": rss_kb / 1024.0,
+        "peak_rss_mb": hwm_kb / 1024.0,
         "obstacles": OBSTACLES,
         "ticks": len(rows),
         "overruns": int(rows[-1]["overruns"]) if rows else 0,
@@ -173,6 +217,10 @@ def main() -> int:
     ap.add_argument("--rates", default="50,200")
     ap.add_argument("--phase-lock", default="off,on", help="control.phase_lock settings to run")
     ap.add_argument("--early-wake", default="off,on", help="control.early_wake settings to run")
+    ap.add_argument(
+        "--backends", default="python", help="controller.backend of each run: python, compiled "
+        "(kernel cache filled first) and/or compiled-cold (empty cache: compiles at start)",
+    )  # fmt: skip
     ap.add_argument("--window", type=float, default=8.0, help="seconds of steady flight measured")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -182,17 +230,24 @@ def main() -> int:
         for flag, values in (("--phase-lock", locks), ("--early-wake", wakes)):
             if bad := [v for v in values if v not in ("on", "off")]:
                 ap.error(f"{flag} takes on and/or off, not {bad[0]!r}")
+        backends = args.backends.split(",")
+        if bad := [b for b in backends if b not in ("python", "compiled", "compiled-cold")]:
+            ap.error(f"--backends takes python, compiled, compiled-cold, not {bad[0]!r}")
         for rate in (float(r) for r in args.rates.split(",")):
             for lock in locks:
                 for wake in wakes:
-                    results.append(run(rate, args.window, Path(d), lock == "on", wake == "on"))
+                    for backend in backends:
+                        results.append(
+                            run(rate, args.window, Path(d), lock == "on", wake == "on", backend)
+                        )
     if args.json:
         print(json.dumps(results))
         return 0
     print(f"daemon vs sitl_mock on loopback, {OBSTACLES} obstacles, default law (median / p99, ms)")
-    print(f"{'rate':>6} {'lock':>4} {'early':>5} {'ticks':>6} {'overruns':>8} {'compute':>15} "
-          f"{'deadline->out':>15} {'pose-in->out':>15} {'early % / med / max':>21} "
-          f"{'old pose':>8} {'CPU %core':>10} {'att split':>9}")  # fmt: skip
+    print(f"{'rate':>6} {'lock':>4} {'early':>5} {'backend':>13} {'ticks':>6} {'overruns':>8} "
+          f"{'compute':>15} {'deadline->out':>15} {'pose-in->out':>15} "
+          f"{'early % / med / max':>21} {'old pose':>8} {'CPU %core':>10} {'att split':>9} "
+          f"{'start s':>7} {'RSS MB':>7} {'peak MB':>7}")  # fmt: skip
     for r in results:
         cells = [f"{a:6.3f} / {b:6.3f}" for a, b in
                  (r["compute_ms"], r["deadline_to_out_ms"], r["pose_in_to_out_ms"])]  # fmt: skip
@@ -200,8 +255,10 @@ def main() -> int:
         wake = "on" if r["early_wake"] else "off"
         lead = f"{r['early_pct']:5.1f} / {r['early_ms'][0]:5.2f} / {r['early_ms'][1]:5.2f}"
         tail = f"{r['old_pose_ticks']:8d} {r['cpu_pct']:10.1f} {r['att_split_ms']:9.2f}"
-        print(f"{r['rate_hz']:6.0f} {lock:>4} {wake:>5} {r['ticks']:6d} {r['overruns']:8d} "
-              f"{cells[0]:>15} {cells[1]:>15} {cells[2]:>15} {lead:>21} {tail}")  # fmt: skip
+        mem = f"{r['start_s']:7.2f} {r['rss_mb']:7.1f} {r['peak_rss_mb']:7.1f}"
+        print(f"{r['rate_hz']:6.0f} {lock:>4} {wake:>5} {r['backend']:>13} {r['ticks']:6d} "
+              f"{r['overruns']:8d} {cells[0]:>15} {cells[1]:>15} {cells[2]:>15} {lead:>21} "
+              f"{tail} {mem}")  # fmt: skip
     return 0
 
 

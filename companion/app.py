@@ -296,7 +296,7 @@ class Daemon:
         self._clock = clock
         self._start_s = clock()
         self.limits = mission_limits(mission)
-        self.law: ControlLaw[Any] = law or mission.controller.build(self.limits)
+        self.law: ControlLaw[Any] = law or mission.build_law(self.limits)
         self._scripted = mission_obstacles(mission)
         # With tracks the live part is plugged in by `run` (it needs the running loop).
         self._wants_tracks = obstacles is None and cfg.obstacles_from != "scripted"
@@ -758,7 +758,7 @@ class Daemon:
                 autopilot is not the expected one.
         """
         self._halt = asyncio.Event()
-        # A law without a compiled kernel (numba missing) is 3-5 times slower: say which runs.
+        # Which backend evaluates the law (controller.backend): python, or compiled by numba.
         logger.info("law %s, backend: %s", self.law.name, getattr(self.law, "backend", "python"))
         if self._wants_tracks:
             self._open_tracks()

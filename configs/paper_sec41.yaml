@@ -37,8 +37,9 @@ controller:
   # default: holonomic BLF + lag-aware safety filter (see README). The paper's own law:
   # paper_exact (as published, corrected) or paper_limited (clipped to the vehicle's limits).
   law: default
-  # The default law runs as a compiled (numba) kernel; `compiled: false` runs its pure-Python
-  # reference, which gives the same commands bit for bit, 3-5 times slower.
-  safety: {compiled: true}
+  # How the default law is evaluated: python, compiled (numba, blf-companion[fast]) or auto
+  # (compiled where numba is installed); the same commands bit for bit. Unset: python in the
+  # daemon, auto in `companion sim`.
+  # backend: auto
 sim:
   duration_s: 40.0

@@ -21,6 +21,7 @@ from companion.control.registry import build_law
 from companion.control.safety import SafetyParams
 
 LawName = Literal["default", "holonomic", "paper_exact", "paper_limited"]
+Backend = Literal["auto", "python", "compiled"]
 
 _POSITIVE = {
     "holonomic": ("c1", "c2", "speed_gain", "cruise_speed_m_s", "capture_radius_m"),
@@ -38,12 +39,34 @@ class ControllerConfig(Strict):
         holonomic: Parameters of the holonomic BLF (``default`` and ``holonomic``).
         safety: Parameters of the lag-aware safety filter (``default``).
         paper: Parameters of the paper's law (``paper_*``; ``variant`` follows ``law``).
+        backend: How ``default`` and ``holonomic`` are evaluated (`kernel.kernel_for`):
+            ``python`` (plain Python), ``compiled`` (numba; needs ``blf-companion[fast]``, else
+            start-up fails), ``auto`` (compiled where numba is installed). None: the caller's
+            default, ``python`` in the daemon and ``auto`` in the simulation and campaign.
     """
 
     law: LawName = "default"
+    backend: Backend | None = Field(
+        default=None,
+        description=(
+            "auto | python | compiled (numba, blf-companion[fast]); "
+            "null: python in the daemon, auto in sim, campaign and benchmarks"
+        ),
+    )
     holonomic: HolonomicParams = Field(default_factory=HolonomicParams)
     safety: SafetyParams = Field(default_factory=SafetyParams)
     paper: PaperParams = Field(default_factory=PaperParams)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data: Any) -> Any:
+        safety = data.get("safety") if isinstance(data, dict) else None
+        if isinstance(safety, dict) and "compiled" in safety:
+            raise ValueError(
+                "controller.safety.compiled was replaced by controller.backend "
+                "(auto | python | compiled): compiled: true is backend: auto, false is python"
+            )
+        return data
 
     @model_validator(mode="after")
     def _gains_positive(self) -> ControllerConfig:
@@ -55,8 +78,16 @@ class ControllerConfig(Strict):
                     raise ValueError(f"{section}.{name} must be a finite number > 0, got {value}")
         return self
 
-    def build(self, limits: VehicleLimits) -> ControlLaw[Any]:
-        """Return a fresh control law for a vehicle with ``limits``."""
+    def build(self, limits: VehicleLimits, *, default_backend: Backend = "auto") -> ControlLaw[Any]:
+        """Return a fresh control law for a vehicle with ``limits``.
+
+        Args:
+            limits: The vehicle's limits.
+            default_backend: The backend when ``backend`` is not set.
+
+        Raises:
+            DependencyError: ``backend: compiled`` and numba is not importable.
+        """
         if self.law in ("paper_exact", "paper_limited"):
             from companion.control.paper import PaperLaw
 
@@ -64,4 +95,10 @@ class ControllerConfig(Strict):
                 self.paper, variant="exact" if self.law == "paper_exact" else "limited"
             )
             return PaperLaw(params, limits)
-        return build_law(self.law, limits, holonomic=self.holonomic, safety=self.safety)
+        return build_law(
+            self.law,
+            limits,
+            holonomic=self.holonomic,
+            safety=self.safety,
+            backend=self.backend or default_backend,
+        )

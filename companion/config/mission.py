@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -23,6 +23,7 @@ from companion.config.controller import ControllerConfig
 from companion.config.scenario import LimitsConfig, ObstacleConfig, ScenarioConfig, load_scenario
 from companion.config.service import FlightLogsConfig, LogConfig
 from companion.config.tracks import TracksConfig, ZenohConfig
+from companion.control.base import ControlLaw, VehicleLimits
 from companion.daemon.geometry import BoxFence, CylinderFence
 from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
@@ -303,6 +304,17 @@ class Mission:
         if self.scenario is not None:
             return self.scenario.controller
         return ControllerConfig()
+
+    def build_law(self, limits: VehicleLimits) -> ControlLaw[Any]:
+        """The daemon's control law: the ``controller`` section's, for a vehicle with ``limits``.
+
+        Unless the section sets ``backend``, plain Python: the daemon does not load numba
+        (~90 MB resident) for a saving of ~0.1 % of a core at 50 Hz (README, Benchmarks).
+
+        Raises:
+            DependencyError: ``backend: compiled`` and numba is not importable.
+        """
+        return self.controller.build(limits, default_backend="python")
 
     def tolerances_m(self) -> tuple[float, ...]:
         """Arrival tolerance of each goal."""

@@ -40,6 +40,7 @@ def build_law(
     limits: VehicleLimits | None = None,
     holonomic: HolonomicParams | None = None,
     safety: SafetyParams | None = None,
+    backend: str = "auto",
 ) -> ControlLaw[Any]:
     """Return a fresh law.
 
@@ -48,16 +49,18 @@ def build_law(
         limits: Vehicle limits (defaults: `VehicleLimits()`).
         holonomic: Parameters of the holonomic law (defaults: `HolonomicParams()`).
         safety: Parameters of the safety filter (defaults: `SafetyParams()`).
+        backend: ``auto``, ``python`` or ``compiled`` for ``default`` and ``holonomic`` (see
+            `companion.control.kernel.kernel_for`); the paper's laws have one implementation.
 
     Raises:
         ValueError: For an unknown or unavailable name.
+        DependencyError: ``compiled`` without numba.
     """
     lim = limits or VehicleLimits()
     if name == "holonomic":
-        return HolonomicBLF(holonomic, lim)
+        return HolonomicBLF(holonomic, lim, backend=backend)
     if name == "default":
-        safety = safety or SafetyParams()
-        return DefaultLaw(holonomic, safety, lim, backend="auto" if safety.compiled else "python")
+        return DefaultLaw(holonomic, safety, lim, backend=backend)
     if name in PAPER_LAWS:
         module = _paper_module()
         if module is None:

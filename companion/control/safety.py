@@ -71,8 +71,6 @@ class SafetyParams:
         clip_accel: If true, also clip |u - vel| <= a_max tau so that the assumed first-order
             response never demands more than the vehicle's acceleration (off by default: the
             clip fights the correction when the vehicle is already too fast toward a zone).
-        compiled: Evaluate the default law with numba where it is importable (backend
-            ``auto``); False runs the same functions as plain Python (``python``).
     """
 
     g1_per_s: float = 1.0
@@ -80,7 +78,6 @@ class SafetyParams:
     sweeps: int = 5
     tau_s: float | None = None
     clip_accel: bool = False
-    compiled: bool = True
 
     def __post_init__(self) -> None:
         check_params(self, positive=("g1_per_s", "g2_per_s"))

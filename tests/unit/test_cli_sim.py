@@ -118,3 +118,19 @@ def test_a_bad_config_gives_exit_2_and_no_traceback_as_a_process(tmp_path: Path)
     assert proc.returncode == 2
     assert "sim.duration_s: Input should be greater than 0" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_the_compiled_backend_without_numba_exits_2_naming_the_extra(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Fault injection: an installation without the [fast] extra (numba not importable).
+    from companion.control import kernel
+
+    monkeypatch.setitem(sys.modules, "numba", None)
+    monkeypatch.setattr(kernel, "_compiled", [])
+    path = bad_config(tmp_path, {"controller.backend": "compiled"})
+    assert main(["sim", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "blf-companion[fast]" in err and "Traceback" not in err
+    auto = bad_config(tmp_path, {"controller.backend": "auto", "sim.duration_s": 1})
+    assert main(["sim", str(auto), "--json"]) == 1  # runs (as plain Python), not reached in 1 s

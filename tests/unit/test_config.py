@@ -116,17 +116,55 @@ def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
         load_scenario(tmp_path / "absent.yaml")
 
 
-@pytest.mark.parametrize(("compiled", "backend"), [(True, "compiled"), (False, "python")])
-def test_controller_safety_compiled_selects_the_law_backend(
-    tmp_path: Path, compiled: bool, backend: str
+@pytest.mark.parametrize(
+    ("backend", "default", "expected"),
+    [
+        ("compiled", "python", "compiled"),
+        ("auto", "python", "compiled"),
+        ("python", "auto", "python"),
+        (None, "python", "python"),
+        (None, "auto", "compiled"),
+    ],
+)
+def test_controller_backend_selects_how_the_law_is_evaluated(
+    tmp_path: Path, backend: str | None, default: str, expected: str
 ) -> None:
     pytest.importorskip("numba")
-    data = {**MINIMAL, "controller": {"safety": {"compiled": compiled}}}
-    scenario = load_scenario(write(tmp_path, data))
-    law = scenario.controller.build(VehicleLimits())
-    assert law.backend == backend  # type: ignore[attr-defined]
+    controller = {} if backend is None else {"backend": backend}
+    scenario = load_scenario(write(tmp_path, {**MINIMAL, "controller": controller}))
+    for law in ("default", "holonomic"):
+        config = scenario.controller.model_copy(update={"law": law})
+        built = config.build(VehicleLimits(), default_backend=default)  # type: ignore[arg-type]
+        assert built.backend == expected  # type: ignore[attr-defined]
 
 
-def test_controller_safety_compiled_must_be_a_bool(tmp_path: Path) -> None:
-    data = {**MINIMAL, "controller": {"safety": {"compiled": "fast"}}}
-    assert "controller.safety.compiled" in problems(tmp_path, data)
+def test_controller_backend_must_be_one_of_three(tmp_path: Path) -> None:
+    data = {**MINIMAL, "controller": {"backend": "fast"}}
+    assert "controller.backend" in problems(tmp_path, data)
+
+
+@pytest.mark.parametrize("value", [True, False])
+def test_the_old_compiled_key_is_refused_naming_the_new_one(tmp_path: Path, value: bool) -> None:
+    data = {**MINIMAL, "controller": {"safety": {"compiled": value}}}
+    with pytest.raises(ConfigError, match=r"controller\.safety\.compiled was replaced by "
+                       r"controller\.backend"):  # fmt: skip
+        load_scenario(write(tmp_path, data))
+
+
+def test_compiled_without_numba_is_a_clear_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Fault injection: an installation without the [fast] extra.
+    import sys
+
+    from companion.control import kernel
+    from companion.errors import CompanionError, DependencyError
+
+    monkeypatch.setitem(sys.modules, "numba", None)
+    monkeypatch.setattr(kernel, "_compiled", [])
+    scenario = load_scenario(write(tmp_path, {**MINIMAL, "controller": {"backend": "compiled"}}))
+    with pytest.raises(DependencyError, match=r"blf-companion\[fast\]") as info:
+        scenario.controller.build(VehicleLimits())
+    assert isinstance(info.value, CompanionError)  # the CLI turns it into exit code 2
+    auto = scenario.controller.model_copy(update={"backend": "auto"})
+    assert auto.build(VehicleLimits()).backend == "python"  # type: ignore[attr-defined]

@@ -151,3 +151,39 @@ def test_the_law_comes_from_the_mission_else_the_scenario() -> None:
     )
     assert m.controller.law == "holonomic"
     assert "controller.law" in problems({"scenario": "paper_exp1.yaml", "controller": {"law": "x"}})
+
+
+def test_the_daemon_flies_plain_python_unless_the_mission_asks_for_compiled() -> None:
+    from companion.control.base import VehicleLimits
+
+    base = ROOT / "configs"
+    m = mission_from_dict({"scenario": "paper_exp1.yaml"}, "m.yaml", base)
+    assert m.build_law(VehicleLimits()).backend == "python"  # type: ignore[attr-defined]
+    pytest.importorskip("numba")
+    m = mission_from_dict(
+        {"scenario": "paper_exp1.yaml", "controller": {"backend": "auto"}}, "m.yaml", base
+    )
+    assert m.build_law(VehicleLimits()).backend == "compiled"  # type: ignore[attr-defined]
+
+
+def test_a_daemon_built_with_the_defaults_never_imports_numba() -> None:
+    # The point of the python default: numba costs ~90 MB resident. A fresh interpreter builds
+    # the whole daemon (law, loop, state machine, vehicle link object) from a mission.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from companion.app import Daemon\n"
+        "from companion.config.mission import mission_from_dict\n"
+        f"base = Path({str(ROOT / 'configs')!r})\n"
+        "m = mission_from_dict({'scenario': 'paper_sec41.yaml'}, 'm.yaml', base)\n"
+        "d = Daemon(m)\n"
+        "assert d.law.backend == 'python', d.law.backend\n"
+        "assert 'numba' not in sys.modules, 'numba was imported'\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr

@@ -230,7 +230,7 @@ def test_params_replaced_after_construction_are_picked_up(backend: str) -> None:
 @needs_numba
 def test_auto_compiles_where_numba_is_importable_and_python_is_plain() -> None:
     assert build_law("default").backend == "compiled"  # type: ignore[attr-defined]
-    law = build_law("default", safety=SafetyParams(compiled=False))
+    law = build_law("default", backend="python")
     assert law.backend == "python"  # type: ignore[attr-defined]
     assert law._fn is kernel.default_law  # type: ignore[attr-defined]
 
