@@ -36,16 +36,30 @@ TAU = 2.0 * math.pi
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle to the half-open interval (-pi, pi].
 
+    The one angle wrap of the project (the laws, the simulator and the mock use it). Exact, with
+    no rounding, for |angle| <= 3 pi, which covers the difference of two wrapped angles: a
+    subtraction of 2 pi from a number between pi and 4 pi is exact (Sterbenz). Beyond, it is
+    Python's float modulo, within an ulp or two of exact. Plain arithmetic, so that numba also
+    compiles it into the default law's kernel (`companion.control.kernel`).
+
     Args:
-        angle_rad: Any finite angle, radians.
+        angle_rad: Any finite angle, radians (nan gives nan).
 
     Returns:
         The equivalent angle in (-pi, pi].
     """
-    wrapped = math.remainder(angle_rad, TAU)
-    # math.remainder returns -pi for odd multiples of -pi; fold it onto +pi so the interval is
-    # half-open and the result deterministic.
-    return math.pi if wrapped <= -math.pi else wrapped
+    if angle_rad > math.pi:
+        wrapped = angle_rad - TAU
+        if wrapped <= math.pi:
+            return wrapped
+    elif angle_rad > -math.pi:
+        return angle_rad
+    else:
+        wrapped = angle_rad + TAU  # -pi itself folds onto +pi
+        if wrapped > -math.pi:
+            return wrapped
+    wrapped = angle_rad % TAU  # [0, 2 pi]
+    return wrapped - TAU if wrapped > math.pi else wrapped
 
 
 def unwrap_near(angle_rad: float, reference_rad: float) -> float:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from companion.control.base import ControlLaw, VehicleLimits
+from companion.frames import wrap_pi
 from companion.scenario import ScriptedObstacle
 from companion.types import FloatArray, Goal, Obstacles, VehicleState
 
@@ -182,10 +183,6 @@ class SimResult:
 
     summary: SimSummary
     series: SimSeries | None
-
-
-def _wrap(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def lag_step(
@@ -379,7 +376,7 @@ def simulate(
             else:
                 pos = [pos[0] + u[0] * h, pos[1] + u[1] * h, pos[2] + u[2] * h]
                 vel = u
-            yaw = _wrap(yaw + r * h)
+            yaw = wrap_pi(yaw + r * h)
             speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
             max_speed = max(max_speed, speed)
             t_sub = (k + 1) * dt if j == cfg.substeps - 1 else k * dt + (j + 1) * h

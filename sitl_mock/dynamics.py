@@ -22,7 +22,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from companion import frames
 from companion.types import FloatArray
+
+#: The project's one angle wrap, to (-pi, pi] (frames is pure: no companion I/O here).
+wrap_pi = frames.wrap_pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,12 +120,6 @@ _MAX_ABS_DEMAND = 1.0e3
 def _finite_or_zero(vec: FloatArray) -> FloatArray:
     arr = np.asarray(vec, dtype=np.float64)
     return np.clip(np.where(np.isfinite(arr), arr, 0.0), -_MAX_ABS_DEMAND, _MAX_ABS_DEMAND)
-
-
-def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
-    wrapped = math.remainder(angle_rad, math.tau)
-    return math.pi if wrapped == -math.pi else wrapped
 
 
 def clip_norm(vec: FloatArray, max_norm: float) -> FloatArray:

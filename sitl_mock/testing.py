@@ -8,7 +8,6 @@ stream going while it waits.
 
 from __future__ import annotations
 
-import math
 import socket
 import time
 from collections import Counter
@@ -16,6 +15,8 @@ from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.frames import wrap_pi
 
 # MAV_PROTOCOL signing epoch (2015-01-01).
 _SIGNING_EPOCH_S = 1420070400
@@ -257,4 +258,4 @@ def px4_mode(main: int, sub: int = 0) -> int:
 
 def angle_close(a_rad: float, b_rad: float, tol_rad: float) -> bool:
     """Whether two headings agree within ``tol_rad`` (wrap-aware)."""
-    return abs(math.remainder(a_rad - b_rad, math.tau)) <= tol_rad
+    return abs(wrap_pi(a_rad - b_rad)) <= tol_rad

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from companion.errors import DependencyError
+from companion.frames import wrap_pi
 from companion.types import FloatArray
 
 # Layout of the parameter vector ``prm`` (built by `pack_params`).
@@ -107,11 +108,6 @@ def clip_rate(rate: float, rmax: float) -> tuple[float, bool]:
     if abs(rate) > rmax:
         return math.copysign(rmax, rate), True
     return rate, False
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi) (numba follows Python's float modulo)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # -- the filter's rows: one half-space n.u >= b per barrier ---------------------------------------
@@ -473,7 +469,7 @@ def default_law(
     # camera/tracker: along the travel direction while moving, goal yaw when slow or held.
     moving = status != ST_CAPTURED and speed > prm[P_YAW_TRAVEL]
     target = math.atan2(uy, ux) if moving else goal_yaw
-    yaw_rate, clipped = clip_rate(prm[P_YAW_GAIN] * wrap_angle(target - yaw), prm[P_LAW_RMAX])
+    yaw_rate, clipped = clip_rate(prm[P_YAW_GAIN] * wrap_pi(target - yaw), prm[P_LAW_RMAX])
     if clipped:
         limits |= L_YAW_RATE
     if not math.isfinite(ux + uy + uz + yaw_rate):
@@ -494,11 +490,17 @@ def default_law(
 
 # -- backends -----------------------------------------------------------------------------------
 
-#: Called by `default_law`: compiled into it (numba inlines what it can).
+#: numba's cache is keyed on this file's content, but `frames.wrap_pi` (the one angle wrap,
+#: compiled into the kernel) lives in frames.py: a change there would leave a stale kernel in
+#: every cache. So this file carries the hash of its source; test_kernel.py fails until it is
+#: updated, and updating it changes this file, which invalidates the caches.
+WRAP_PI_SOURCE_SHA256 = "ec94d4cf9f2e418ca48b251efb2a52a36c86046a9688673caed81f9d7ed07298"
+
+#: Called by `default_law`: compiled into it.
 _HELPERS = (
     clip_speed,
     clip_rate,
-    wrap_angle,
+    wrap_pi,
     sphere_rows,
     lag_rows,
     project_cyclic,

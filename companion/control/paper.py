@@ -40,6 +40,7 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.control.base import MAX_ABS_INPUT, VehicleLimits, check_params
+from companion.control.kernel import clip_rate, clip_speed
 from companion.control.paper_core import (
     SCALAR_MAX_OBSTACLES,
     CylState,
@@ -439,8 +440,8 @@ class PaperLaw:
         speed = nom.speed_m_s
         if self._limited:
             speed = self._gate_heading(speed, cyl, nom.alpha_star_rad, nom.theta_star_rad, limits)
-            if abs(speed) > lim.max_speed_m_s:
-                speed = math.copysign(lim.max_speed_m_s, speed)
+            speed, clipped = clip_rate(speed, lim.max_speed_m_s)  # a signed speed along the nose
+            if clipped:
                 limits.add("max_speed_m_s")
         # The feed-forward uses the speed actually commanded (paper_core.star_rates).
         rates = backstep_rates(
@@ -478,9 +479,10 @@ class PaperLaw:
                 )
         yaw_rate = self._clip_yaw(rates.omega1_rad_s, limits)
         pitch_rate = rates.omega2_rad_s
-        if self._limited and abs(pitch_rate) > lim.max_pitch_rate_rad_s:
-            pitch_rate = math.copysign(lim.max_pitch_rate_rad_s, pitch_rate)
-            limits.add("max_pitch_rate_rad_s")
+        if self._limited:
+            pitch_rate, clipped = clip_rate(pitch_rate, lim.max_pitch_rate_rad_s)
+            if clipped:
+                limits.add("max_pitch_rate_rad_s")
         theta = cyl.theta_rad
         ct = math.cos(theta)
         yaw = state.yaw_rad
@@ -591,19 +593,22 @@ class PaperLaw:
         return threat
 
     def _clip_yaw(self, yaw_rate: float, limits: set[str]) -> float:
-        cap = self.limits.max_yaw_rate_rad_s
-        if self._limited and abs(yaw_rate) > cap:
+        if not self._limited:
+            return yaw_rate
+        yaw_rate, clipped = clip_rate(yaw_rate, self.limits.max_yaw_rate_rad_s)
+        if clipped:
             limits.add("max_yaw_rate_rad_s")
-            return math.copysign(cap, yaw_rate)
         return yaw_rate
 
     def _clip_speed(self, vel: FloatArray, limits: set[str]) -> FloatArray:
-        speed = float(np.linalg.norm(vel))
-        cap = self.limits.max_speed_m_s
-        if self._limited and speed > cap:
-            limits.add("max_speed_m_s")
-            return vel * (cap / speed)
-        return vel
+        if not self._limited:
+            return vel
+        ux, uy, uz = vel.tolist()
+        ux, uy, uz, _, clipped = clip_speed(ux, uy, uz, self.limits.max_speed_m_s)
+        if not clipped:
+            return vel
+        limits.add("max_speed_m_s")
+        return np.array((ux, uy, uz))
 
     def _escape(
         self,

@@ -9,6 +9,8 @@ runs the filter's functions in a second pass and must give the default law's ans
 from __future__ import annotations
 
 import ast
+import hashlib
+import inspect
 import math
 import sys
 from pathlib import Path
@@ -18,6 +20,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion import frames
 from companion.control import kernel
 from companion.control.base import VehicleLimits
 from companion.control.holonomic import HolonomicBLF, HolonomicMemory, HolonomicParams
@@ -274,6 +277,14 @@ def test_a_read_only_install_compiles_in_memory(monkeypatch: pytest.MonkeyPatch)
     assert DefaultLaw(backend="compiled").backend == "compiled"
 
 
+def test_the_kernel_carries_the_hash_of_the_angle_wrap_it_compiles_in() -> None:
+    digest = hashlib.sha256(inspect.getsource(frames.wrap_pi).encode()).hexdigest()
+    assert digest == kernel.WRAP_PI_SOURCE_SHA256, (
+        f"frames.wrap_pi changed: set kernel.WRAP_PI_SOURCE_SHA256 = {digest!r} (changing "
+        "kernel.py is what makes numba's caches recompile the kernel)"
+    )
+
+
 def test_kernel_module_is_pure() -> None:
     """No I/O, clocks or logging in the kernel (ARCHITECTURE.md: pure core)."""
     tree = ast.parse(Path(kernel.__file__).read_text(encoding="utf-8"))
@@ -287,5 +298,5 @@ def test_kernel_module_is_pure() -> None:
     }
     assert roots <= {
         "__future__", "math", "collections", "typing", "numpy", "numba", "companion.errors",
-        "companion.types",
+        "companion.frames", "companion.types",
     }  # fmt: skip
