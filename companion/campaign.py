@@ -15,6 +15,21 @@ The scenario distribution is the one NOTES.md measured ("Measured under realisti
 
 Scenario ``i`` of seed ``s`` is drawn from its own generator ``default_rng([s, i])``, so it is
 the same whatever ``n`` is and whichever worker runs it.
+
+The keep-in family (`generate_keep_in_scenario`, generator ``default_rng([s, i, 1])``) adds a
+floor and a fence and pushes toward both:
+
+    * a minimum height of 1 m above home; start and goal 1.5-2.5 m up, 6-12 m apart
+      horizontally, from hover;
+    * a geofence along the path with equal odds a corridor box (side walls parallel to the
+      path, 0.5-1.2 m from it) or the wall of a wide vertical cylinder 0.5-1.2 m beside its
+      ends, either 2-3.5 m above the path's higher end (`_fence`);
+    * 1-5 spheres timed to cross the path as in the standard family, each with equal odds
+      centred 0.2-0.9 R *above* it (its barrier pushes the vehicle down, toward the floor) or
+      0.2-0.9 R beside it (toward the fence); motion static, straight line perpendicular to
+      the path and sinking at up to 0.3 m/s, or horizontal circle;
+    * "violation" = the vehicle was below the minimum height, or outside the fence, at any
+      integration step.
 """
 
 from __future__ import annotations
@@ -27,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.base import VehicleLimits
+from companion.control.keepin import KeepIn, Plane
 from companion.control.registry import build_law
 from companion.scenario import Circle, Linear, Motion, ScriptedObstacle, Static, obstacles_at
 from companion.sim import KinematicPlant, LaggedPlant, Plant, SimConfig, SimSummary, simulate
@@ -60,6 +76,7 @@ class Scenario:
         start: Initial vehicle state (hover).
         goal: Goal position and yaw.
         obstacles: Scripted obstacles.
+        keep_in: Keep-in limits (groups ``floor``, ``fence``), None in the standard family.
     """
 
     seed: int
@@ -67,6 +84,7 @@ class Scenario:
     start: VehicleState
     goal: Goal
     obstacles: tuple[ScriptedObstacle, ...]
+    keep_in: KeepIn | None = None
 
 
 def _unit(rng: np.random.Generator) -> np.ndarray[tuple[int], np.dtype[np.float64]]:
@@ -112,6 +130,20 @@ def _motion(
     )
 
 
+def _clear_at_start(
+    motion: Motion,
+    radius: float,
+    kind: str,
+    start: np.ndarray[tuple[int], np.dtype[np.float64]],
+    goal: np.ndarray[tuple[int], np.dtype[np.float64]],
+) -> bool:
+    """The rejection test: at t = 0 the start 0.5 m and the goal 0.3 m (static: 0.5 m) clear."""
+    o0, _ = motion.state_at(0.0)
+    start_clear = float(np.linalg.norm(start - o0)) - radius
+    goal_clear = float(np.linalg.norm(goal - o0)) - radius
+    return start_clear >= 0.5 and goal_clear >= (0.5 if kind == "static" else 0.3)
+
+
 def generate_scenario(seed: int, index: int) -> Scenario:
     """Draw scenario ``index`` of campaign ``seed`` (see the module docstring)."""
     rng = np.random.default_rng([seed, index])
@@ -135,13 +167,106 @@ def generate_scenario(seed: int, index: int) -> Scenario:
             )
             kind = ("static", "line", "circle")[int(rng.integers(0, 3))]
             motion = _motion(rng, kind, crossing, path_dir, frac * dist / NOMINAL_SPEED_M_S)
-            o0, _ = motion.state_at(0.0)
-            start_clear = float(np.linalg.norm(start_pos - o0)) - radius
-            goal_clear = float(np.linalg.norm(goal.pos_ned_m - o0)) - radius
-            if start_clear >= 0.5 and goal_clear >= (0.5 if kind == "static" else 0.3):
+            if _clear_at_start(motion, radius, kind, start_pos, goal.pos_ned_m):
                 obstacles.append(ScriptedObstacle(f"o{i}", radius, motion))
                 break
     return Scenario(seed, index, start, goal, tuple(obstacles))
+
+
+KEEP_IN_STREAM = 1  # third word of the keep-in family's generator seed
+MIN_HEIGHT_M = 1.0  # the keep-in family's vehicle.min_height_m
+
+
+def _fence(
+    rng: np.random.Generator,
+    start: np.ndarray[tuple[int], np.dtype[np.float64]],
+    goal: np.ndarray[tuple[int], np.dtype[np.float64]],
+) -> KeepIn:
+    """A fence along the path: a corridor box or the wall of a wide cylinder beside it.
+
+    The box's side walls run parallel to the path, 0.5-1.2 m from it (each side its own), its
+    ends 1-2 m beyond start and goal. The cylinder (radius 20-40 m) has the path inside and its
+    wall 0.5-1.2 m beside the path's ends, ~1 m more at its middle. Both reach 2-3.5 m above
+    the path's higher end.
+    """
+    top_m = max(-float(start[2]), -float(goal[2])) + float(rng.uniform(2.0, 3.5))
+    ceiling = KeepIn((Plane(0.0, 0.0, 1.0, top_m, "fence"),))  # height <= top
+    along = goal[:2] - start[:2]
+    length = float(np.linalg.norm(along))
+    ax, ay = float(along[0]) / length, float(along[1]) / length
+    side = (-ay, ax)
+    if rng.random() < 0.5:
+        left, right = (float(v) for v in rng.uniform(0.5, 1.2, size=2))
+        back, ahead = (float(v) for v in rng.uniform(1.0, 2.0, size=2))
+        sx, sy = float(start[0]), float(start[1])
+        s_side = side[0] * sx + side[1] * sy
+        s_along = ax * sx + ay * sy
+        walls = (
+            Plane(side[0], side[1], 0.0, left - s_side, "fence"),  # side.p >= s_side - left
+            Plane(-side[0], -side[1], 0.0, s_side + right, "fence"),
+            Plane(ax, ay, 0.0, back - s_along, "fence"),  # no further back than `back`
+            Plane(-ax, -ay, 0.0, s_along + length + ahead, "fence"),
+        )
+        return KeepIn(walls) & ceiling
+    radius = float(rng.uniform(20.0, 40.0))
+    gap = float(rng.uniform(0.5, 1.2))
+    offset = math.sqrt((radius - gap) ** 2 - (0.5 * length) ** 2)
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    mid = 0.5 * (start[:2] + goal[:2])
+    centre = (float(mid[0]) + sign * side[0] * offset, float(mid[1]) + sign * side[1] * offset)
+    return KeepIn.vertical_cylinder(centre, radius, -1.0, top_m)
+
+
+def generate_keep_in_scenario(seed: int, index: int) -> Scenario:
+    """Draw scenario ``index`` of the keep-in family (see the module docstring)."""
+    rng = np.random.default_rng([seed, index, KEEP_IN_STREAM])
+    goal = Goal(
+        vec3(0.0, 0.0, -float(rng.uniform(1.5, 2.5))), float(rng.uniform(-math.pi, math.pi))
+    )
+    dist = float(rng.uniform(6.0, 12.0))
+    az = float(rng.uniform(-math.pi, math.pi))
+    start_pos = vec3(-dist * math.cos(az), -dist * math.sin(az), -float(rng.uniform(1.5, 2.5)))
+    start = VehicleState(start_pos, np.zeros(3), float(rng.uniform(-math.pi, math.pi)))
+    keep_in = KeepIn.floor(MIN_HEIGHT_M) & _fence(rng, start_pos, goal.pos_ned_m)
+    path = goal.pos_ned_m - start_pos
+    length = float(np.linalg.norm(path))
+    path_dir = path / length
+    side_dir = np.array([-path_dir[1], path_dir[0], 0.0])
+    side_dir /= float(np.linalg.norm(side_dir))
+    m = int(rng.integers(1, 6))
+    obstacles: list[ScriptedObstacle] = []
+    for i in range(m):
+        for _ in range(100):
+            radius = float(rng.uniform(0.3, 1.0))
+            frac = float(rng.uniform(0.25, 0.8))
+            if rng.random() < 0.5:  # above the path: its barrier pushes down, to the floor
+                up = float(rng.uniform(0.2, 0.9)) * radius
+                lateral = float(rng.uniform(-0.3, 0.3)) * radius
+            else:  # beside it: pushes sideways, to the fence
+                up = float(rng.uniform(-0.2, 0.2)) * radius
+                lateral = float(rng.choice((-1.0, 1.0)) * rng.uniform(0.2, 0.9)) * radius
+            crossing = start_pos + frac * path + lateral * side_dir - np.array([0.0, 0.0, up])
+            kind = ("static", "line", "circle")[int(rng.integers(0, 3))]
+            t_cross = frac * length / NOMINAL_SPEED_M_S
+            motion = _motion(rng, kind, crossing, path_dir, t_cross)
+            if kind == "line":
+                assert isinstance(motion, Linear)
+                sink = float(rng.uniform(0.0, 0.3))  # m/s down, crossing at the same point
+                vel = np.array(motion.vel_ned_m_s) + np.array([0.0, 0.0, sink])
+                s0 = crossing - vel * t_cross
+                motion = Linear(
+                    (float(s0[0]), float(s0[1]), float(s0[2])),
+                    (float(vel[0]), float(vel[1]), float(vel[2])),
+                )
+            if _clear_at_start(motion, radius, kind, start_pos, goal.pos_ned_m):
+                obstacles.append(ScriptedObstacle(f"o{i}", radius, motion))
+                break
+    return Scenario(seed, index, start, goal, tuple(obstacles), keep_in)
+
+
+def generate_keep_in(n: int, seed: int) -> list[Scenario]:
+    """The first ``n`` scenarios of the keep-in family of campaign ``seed``."""
+    return [generate_keep_in_scenario(seed, i) for i in range(n)]
 
 
 def obstacles_now(scenario: Scenario, t_s: float) -> Obstacles:
@@ -178,7 +303,12 @@ class Stats:
         min_clearance_m: Smallest clearance over all scenarios.
         p05_clearance_m: 5th percentile of the per-scenario minimum clearance.
         median_time_to_goal_s: Median over reached scenarios (nan if none).
-        failed_indices: Scenario indices that collided or did not reach (for replays).
+        failed_indices: Scenario indices that collided, crossed a keep-in limit or did not
+            reach (for replays).
+        floor_violations: Scenarios in which the vehicle went below the minimum height.
+        fence_violations: Scenarios in which the vehicle left the fence.
+        min_floor_margin_m: Lowest height above the minimum height over all scenarios (nan
+            without keep-in limits); likewise ``min_fence_margin_m`` inside the fence.
     """
 
     law: str
@@ -191,21 +321,42 @@ class Stats:
     p05_clearance_m: float
     median_time_to_goal_s: float
     failed_indices: tuple[int, ...]
+    floor_violations: int = 0
+    fence_violations: int = 0
+    min_floor_margin_m: float = math.nan
+    min_fence_margin_m: float = math.nan
 
 
-def sim_config(plant: str, max_duration_s: float = 45.0) -> SimConfig:
+#: A campaign-only name: the default law without its keep-in terms, flown among the same limits
+#: (which the simulation still measures). Shows what the keep-in rows of the filter do.
+NO_KEEP_IN = "default_no_keep_in"
+
+
+def sim_config(
+    plant: str, max_duration_s: float = 45.0, keep_in: KeepIn | None = None
+) -> SimConfig:
     """The campaign's simulation settings for a plant name: 50 Hz, no series recorded."""
-    return SimConfig(plant=PLANTS[plant], max_duration_s=max_duration_s, record=False)
+    return SimConfig(
+        plant=PLANTS[plant], max_duration_s=max_duration_s, record=False, keep_in=keep_in
+    )
 
 
 def run_one(scenario: Scenario, law: str, plant: str, max_duration_s: float = 45.0) -> Outcome:
-    """Fly one scenario with a fresh law on one plant (picklable for process pools)."""
+    """Fly one scenario with a fresh law on one plant (picklable for process pools).
+
+    The default law gets the scenario's keep-in limits; `NO_KEEP_IN` is the default law
+    without them; the other laws have no filter to enforce them.
+    """
+    if law == NO_KEEP_IN:
+        control = build_law("default", CAMPAIGN_LIMITS)
+    else:
+        control = build_law(law, CAMPAIGN_LIMITS, keep_in=scenario.keep_in)
     result = simulate(
-        build_law(law, CAMPAIGN_LIMITS),
+        control,
         scenario.start,
         scenario.goal,
         scenario.obstacles,
-        sim_config(plant, max_duration_s),
+        sim_config(plant, max_duration_s, scenario.keep_in),
     )
     return Outcome(law, plant, scenario.index, result.summary)
 
@@ -241,9 +392,16 @@ def aggregate(outcomes: Iterable[Outcome]) -> list[Stats]:
     for (law, plant), outs in groups.items():
         clear = sorted(o.summary.min_clearance_m for o in outs)
         times = [o.summary.time_to_goal_s for o in outs if o.summary.time_to_goal_s is not None]
+        floor = [o.summary.keep_in_violated("floor") for o in outs]
+        fence = [o.summary.keep_in_violated("fence") for o in outs]
         failed = tuple(
-            sorted(o.index for o in outs if o.summary.collisions > 0 or not o.summary.reached)
+            sorted(
+                o.index
+                for o, below, out in zip(outs, floor, fence, strict=True)
+                if o.summary.collisions > 0 or not o.summary.reached or below or out
+            )
         )
+        margins = [dict(o.summary.keep_in_min_m) for o in outs]
         stats.append(
             Stats(
                 law=law,
@@ -256,6 +414,14 @@ def aggregate(outcomes: Iterable[Outcome]) -> list[Stats]:
                 p05_clearance_m=clear[int(0.05 * (len(clear) - 1))],
                 median_time_to_goal_s=statistics.median(times) if times else math.nan,
                 failed_indices=failed,
+                floor_violations=sum(floor),
+                fence_violations=sum(fence),
+                min_floor_margin_m=min(
+                    (d["floor"] for d in margins if "floor" in d), default=math.nan
+                ),
+                min_fence_margin_m=min(
+                    (d["fence"] for d in margins if "fence" in d), default=math.nan
+                ),
             )
         )
     return stats

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from companion.control.base import ControlLaw, VehicleLimits
+from companion.control.keepin import KeepIn
 from companion.frames import wrap_pi
 from companion.scenario import ScriptedObstacle
 from companion.types import FloatArray, Goal, Obstacles, VehicleState
@@ -94,6 +95,9 @@ class SimConfig:
         hold_s: Keep flying this long after the first arrival (to test holding at the goal
             while obstacles pass); 0 stops at arrival.
         record: Keep the time series (off for campaigns, which only need the summary).
+        keep_in: Limits the vehicle must stay inside (minimum height, geofence): the summary
+            reports how close it came to each, at every integration step. Only measured here;
+            the law has its own (`DefaultLaw(keep_in=...)`).
     """
 
     plant: Plant = field(default_factory=KinematicPlant)
@@ -104,6 +108,7 @@ class SimConfig:
     arrive_speed_m_s: float = 0.2
     hold_s: float = 0.0
     record: bool = True
+    keep_in: KeepIn | None = None
 
     def __post_init__(self) -> None:
         if not (self.control_rate_hz > 0.0 and self.substeps >= 1 and self.max_duration_s > 0):
@@ -124,6 +129,8 @@ class SimSummary:
         max_speed_m_s: Largest vehicle speed.
         max_yaw_rate_rad_s: Largest absolute heading rate flown.
         duration_s: Simulated time.
+        keep_in_min_m: Per keep-in group (``floor``, ``fence``), the smallest distance inside
+            its boundary over the flight (negative: it was crossed); empty without keep-in.
     """
 
     reached: bool
@@ -134,6 +141,11 @@ class SimSummary:
     max_speed_m_s: float
     max_yaw_rate_rad_s: float
     duration_s: float
+    keep_in_min_m: tuple[tuple[str, float], ...] = ()
+
+    def keep_in_violated(self, group: str) -> bool:
+        """Whether the vehicle was ever outside keep-in ``group``."""
+        return any(name == group and dist < 0.0 for name, dist in self.keep_in_min_m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,8 +308,18 @@ def simulate(
             min_clear = min(min_clear, c)
         return out
 
+    keep_in = cfg.keep_in
+    keep_min: dict[str, float] = {}
+
+    def keep_in_check() -> None:
+        assert keep_in is not None
+        for group, dist in keep_in.margins_m(pos).items():
+            keep_min[group] = min(keep_min.get(group, math.inf), dist)
+
     obst_pos, obst_vel = _obstacle_states(obstacles, 0.0)
     clear_now = clearance(obst_pos)
+    if keep_in is not None:
+        keep_in_check()
 
     rec: dict[str, list[Any]] = {
         key: []
@@ -379,6 +401,8 @@ def simulate(
             yaw = wrap_pi(yaw + r * h)
             speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
             max_speed = max(max_speed, speed)
+            if keep_in is not None:
+                keep_in_check()
             t_sub = (k + 1) * dt if j == cfg.substeps - 1 else k * dt + (j + 1) * h
             if m:
                 obst_pos, obst_vel = _obstacle_states(obstacles, t_sub)
@@ -395,6 +419,7 @@ def simulate(
         max_speed_m_s=max_speed,
         max_yaw_rate_rad_s=max_rate,
         duration_s=t,
+        keep_in_min_m=tuple(keep_min.items()),
     )
     series = _series(rec, m, radius_arr, ids) if cfg.record else None
     return SimResult(summary, series)

@@ -10,6 +10,7 @@ description: Paper experiment 2, two circling obstacles at 0.5 m/s and 1 rad/s
 vehicle:
   start_ned_m: [-1.9, -0.48, -0.9]
   start_yaw_deg: 90.0
+  min_height_m: 0.5             # flown ~1 m above an indoor floor: the law stays above 0.8 m
 goal:
   pos_ned_m: [2.0, 2.0, -1.0]
   yaw_deg: 0.0

@@ -58,6 +58,8 @@ def summary_dict(
         "max_speed_m_s": s.max_speed_m_s,
         "max_yaw_rate_rad_s": s.max_yaw_rate_rad_s,
         "duration_s": s.duration_s,
+        # Lowest height above vehicle.min_height_m (negative: below it); None without a floor.
+        "min_height_margin_m": dict(s.keep_in_min_m).get("floor"),
     }
 
 
@@ -131,12 +133,15 @@ def run(args: argparse.Namespace) -> int:
         np.zeros(3),
         math.radians(scenario.vehicle.start_yaw_deg),
     )
+    keep_in = scenario.keep_in()
     result = simulate(
-        controller.build(limits),
+        controller.build(limits, keep_in=keep_in),
         start,
         goal,
         scenario.scripted_obstacles(),
-        sim_cfg.build(limits, scenario.goal.tolerance_m, record=args.out is not None),
+        sim_cfg.build(
+            limits, scenario.goal.tolerance_m, record=args.out is not None, keep_in=keep_in
+        ),
     )
     summary = summary_dict(scenario, law_name, sim_cfg.plant, result)
     written: list[Path] = []
@@ -154,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print_summary(summary)
-    ok = summary["reached"] and summary["collisions"] == 0
+    below = summary["min_height_margin_m"]
+    ok = summary["reached"] and summary["collisions"] == 0 and (below is None or below >= 0.0)
     return 0 if ok else 1
 
 
@@ -179,6 +185,8 @@ def print_summary(summary: dict[str, Any]) -> None:
     table.add_row("final distance", fmt(summary["final_distance_m"], " m"))
     table.add_row("min clearance", fmt(summary["min_clearance_m"], " m"))
     table.add_row("collisions", str(summary["collisions"]))
+    if summary["min_height_margin_m"] is not None:
+        table.add_row("lowest above min height", fmt(summary["min_height_margin_m"], " m"))
     table.add_row("max speed", fmt(summary["max_speed_m_s"], " m/s"))
     table.add_row("max yaw rate", fmt(summary["max_yaw_rate_rad_s"], " rad/s"))
     console = Console()

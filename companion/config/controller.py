@@ -16,6 +16,7 @@ from pydantic import Field, model_validator
 from companion.config import Strict
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.holonomic import HolonomicParams
+from companion.control.keepin import KeepIn
 from companion.control.paper import PaperParams
 from companion.control.registry import build_law
 from companion.control.safety import SafetyParams
@@ -78,12 +79,19 @@ class ControllerConfig(Strict):
                     raise ValueError(f"{section}.{name} must be a finite number > 0, got {value}")
         return self
 
-    def build(self, limits: VehicleLimits, *, default_backend: Backend = "auto") -> ControlLaw[Any]:
+    def build(
+        self,
+        limits: VehicleLimits,
+        *,
+        default_backend: Backend = "auto",
+        keep_in: KeepIn | None = None,
+    ) -> ControlLaw[Any]:
         """Return a fresh control law for a vehicle with ``limits``.
 
         Args:
             limits: The vehicle's limits.
             default_backend: The backend when ``backend`` is not set.
+            keep_in: Keep-in limits for the default law's filter (the other laws ignore them).
 
         Raises:
             DependencyError: ``backend: compiled`` and numba is not importable.
@@ -101,4 +109,5 @@ class ControllerConfig(Strict):
             holonomic=self.holonomic,
             safety=self.safety,
             backend=self.backend or default_backend,
+            keep_in=keep_in,
         )

@@ -24,6 +24,7 @@ from companion.config.scenario import LimitsConfig, ObstacleConfig, ScenarioConf
 from companion.config.service import FlightLogsConfig, LogConfig
 from companion.config.tracks import TracksConfig, ZenohConfig
 from companion.control.base import ControlLaw, VehicleLimits
+from companion.control.keepin import KeepIn
 from companion.daemon.geometry import BoxFence, CylinderFence
 from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
@@ -223,6 +224,14 @@ class CylinderFenceConfig(Strict):
 GeofenceConfig = Annotated[BoxFenceConfig | CylinderFenceConfig, Field(discriminator="type")]
 
 
+class VehicleConfig(Strict):
+    """The vehicle's own keep-in limits."""
+
+    min_height_m: float = Field(
+        default=1.0, ge=0.0, le=500.0, description="lowest height above home the law may fly"
+    )
+
+
 class MissionConfig(Strict):
     """A whole mission file."""
 
@@ -245,6 +254,7 @@ class MissionConfig(Strict):
     )
     limits: LimitsConfig | None = None
     vehicle_radius_m: float | None = Field(default=None, ge=0.0, le=10.0)
+    vehicle: VehicleConfig = VehicleConfig()
     engagement: Literal["wait", "auto"] = "wait"
     takeoff_height_m: PositiveFloat = Field(default=2.5, le=500.0)
     goals: list[GoalEntry] = Field(default_factory=list, max_length=1000)
@@ -305,16 +315,43 @@ class Mission:
             return self.scenario.controller
         return ControllerConfig()
 
+    @property
+    def min_height_m(self) -> float:
+        """The minimum height above home: the mission's, else the scenario's, else 1 m.
+
+        The mission's ``vehicle.min_height_m`` if the file sets it, else the scenario's (the
+        paper's indoor experiments fly 1 m up: their scenarios say 0.5 m), else the default.
+        The law's floor and any failsafe on it must use this one value.
+        """
+        vehicle = self.config.vehicle
+        if "min_height_m" in vehicle.model_fields_set or self.scenario is None:
+            return vehicle.min_height_m
+        scenario_floor = self.scenario.vehicle.min_height_m
+        return vehicle.min_height_m if scenario_floor is None else scenario_floor
+
+    def keep_in(self) -> KeepIn:
+        """The keep-in limits: `min_height_m` and the ``geofence``, if any."""
+        keep_in = KeepIn.floor(self.min_height_m)
+        fence = self.config.geofence
+        if isinstance(fence, BoxFenceConfig):
+            keep_in = keep_in & KeepIn.box(fence.min_ned_m, fence.max_ned_m)
+        elif isinstance(fence, CylinderFenceConfig):
+            keep_in = keep_in & KeepIn.vertical_cylinder(
+                fence.center_ne_m, fence.radius_m, fence.min_height_m, fence.max_height_m
+            )
+        return keep_in
+
     def build_law(self, limits: VehicleLimits) -> ControlLaw[Any]:
         """The daemon's control law: the ``controller`` section's, for a vehicle with ``limits``.
 
-        Unless the section sets ``backend``, plain Python: the daemon does not load numba
-        (~90 MB resident) for a saving of ~0.1 % of a core at 50 Hz (README, Benchmarks).
+        The default law's filter keeps the vehicle inside `keep_in` (a margin inside it). Unless
+        the section sets ``backend``, plain Python: the daemon does not load numba (~100 MB
+        resident) for a saving of ~0.2 % of a core at 50 Hz (README, Benchmarks).
 
         Raises:
             DependencyError: ``backend: compiled`` and numba is not importable.
         """
-        return self.controller.build(limits, default_backend="python")
+        return self.controller.build(limits, default_backend="python", keep_in=self.keep_in())
 
     def tolerances_m(self) -> tuple[float, ...]:
         """Arrival tolerance of each goal."""
@@ -347,7 +384,41 @@ def mission_from_dict(data: dict[str, object], source: str, base_dir: Path) -> M
         scenario = load_scenario(scen_path)
     if not cfg.goals and scenario is None:
         raise ConfigError(source, [("goals", "give at least one goal, or a scenario with a goal")])
-    return Mission(cfg, scenario, source)
+    mission = Mission(cfg, scenario, source)
+    problems = _unreachable_goals(mission)
+    if problems:
+        raise ConfigError(source, problems)
+    return mission
+
+
+def _unreachable_goals(mission: Mission) -> list[tuple[str, str]]:
+    """Local goals the default law cannot reach: outside its keep-in limits, less the margin."""
+    controller = mission.controller
+    if controller.law != "default":
+        return []  # only the default law's filter enforces the keep-in limits
+    margin = controller.safety.keep_in_margin_m
+    try:
+        inner = mission.keep_in().shrunk(margin)
+    except ValueError as exc:
+        return [("geofence", f"{exc} (controller.safety.keep_in_margin_m)")]
+    out = []
+    for i, (goal, tol) in enumerate(zip(mission.goals, mission.tolerances_m(), strict=True)):
+        if goal.pos_ned_m is None:
+            continue  # geodetic: needs the vehicle's origin, known in flight only
+        where = f"goals[{i}].pos_ned_m" if mission.config.goals else "scenario goal"
+        for group, dist in inner.margins_m(list(goal.pos_ned_m)).items():
+            if dist >= -tol:
+                continue
+            if group == "floor":
+                limit = f"below vehicle.min_height_m {mission.min_height_m:g} +"
+            else:
+                limit = "outside the geofence less"
+            out.append((
+                where,
+                f"{-dist:.2f} m {limit} controller.safety.keep_in_margin_m {margin:g}, where "
+                f"the default law cannot fly (the goal's tolerance is {tol:g} m)",
+            ))  # fmt: skip
+    return out
 
 
 def load_mission(path: str | Path) -> Mission:

@@ -16,6 +16,7 @@ from companion import sim
 from companion.config import Strict, load
 from companion.config.controller import ControllerConfig
 from companion.control.base import VehicleLimits
+from companion.control.keepin import KeepIn
 from companion.scenario import Circle, Linear, Motion, ScriptedObstacle, Static, Unicycle, Waypoints
 from companion.types import Goal, vec3
 
@@ -139,6 +140,16 @@ class VehicleConfig(Strict):
         le=10,
         description="the vehicle's own radius, added to every obstacle's safety radius",
     )
+    min_height_m: float | None = Field(
+        default=None,
+        ge=0.0,
+        le=500.0,
+        description=(
+            "lowest height above home (NED z = 0) the default law may fly; null (the default): "
+            "no floor in the simulation, free space like the paper's; a mission flying this "
+            "scenario takes it unless it sets its own vehicle.min_height_m (else 1 m)"
+        ),
+    )
     limits: LimitsConfig = LimitsConfig()
 
 
@@ -173,9 +184,16 @@ class SimConfig(Strict):
     hold_s: float = Field(default=0.0, ge=0, le=3600)
 
     def build(
-        self, limits: VehicleLimits, tolerance_m: float, record: bool = True
+        self,
+        limits: VehicleLimits,
+        tolerance_m: float,
+        record: bool = True,
+        keep_in: KeepIn | None = None,
     ) -> sim.SimConfig:
-        """Return the simulator's own config for a vehicle with ``limits``."""
+        """Return the simulator's own config for a vehicle with ``limits``.
+
+        ``keep_in``: limits whose crossings the simulation reports (the law's own are its own).
+        """
         plant: sim.Plant = (
             sim.LaggedPlant.from_limits(limits) if self.plant == "lagged" else sim.KinematicPlant()
         )
@@ -187,6 +205,7 @@ class SimConfig(Strict):
             arrive_tolerance_m=tolerance_m,
             hold_s=self.hold_s,
             record=record,
+            keep_in=keep_in,
         )
 
 
@@ -209,6 +228,25 @@ class ScenarioConfig(Strict):
         if dupes:
             raise ValueError(f"obstacle ids must be unique, repeated: {', '.join(dupes)}")
         return self
+
+    @model_validator(mode="after")
+    def _goal_above_the_floor(self) -> ScenarioConfig:
+        floor = self.vehicle.min_height_m
+        if floor is None or self.controller.law != "default":
+            return self
+        lowest = floor + self.controller.safety.keep_in_margin_m - self.goal.tolerance_m
+        if -self.goal.pos_ned_m[2] < lowest:
+            raise ValueError(
+                f"the goal is {-self.goal.pos_ned_m[2]:g} m above home, below where the default "
+                f"law flies: vehicle.min_height_m {floor:g} + controller.safety.keep_in_margin_m "
+                f"{self.controller.safety.keep_in_margin_m:g} - goal.tolerance_m"
+            )
+        return self
+
+    def keep_in(self) -> KeepIn | None:
+        """The keep-in limits: ``vehicle.min_height_m`` if set, else None."""
+        floor = self.vehicle.min_height_m
+        return None if floor is None else KeepIn.floor(floor)
 
     def scripted_obstacles(self) -> list[ScriptedObstacle]:
         """Return the obstacles as pure scripted obstacles, radii inflated by the vehicle's."""

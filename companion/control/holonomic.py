@@ -205,6 +205,7 @@ class KernelLaw:
         self._limits = limits
         self._fn, self.backend = kernel.kernel_for(backend)
         self._prm: Any = None
+        self._kin: Any = None
         self._rows: FloatArray = np.empty(0)  # scratch of the compiled kernel, grown as needed
 
     @property
@@ -227,14 +228,15 @@ class KernelLaw:
         self._limits = value
         self._prm = None
 
-    def _pack(self) -> FloatArray:
-        """The parameter vector (`kernel.pack_params`)."""
-        return kernel.pack_params(
+    def _pack(self) -> tuple[FloatArray, list[float]]:
+        """The parameter vector (`kernel.pack_params`) and the keep-in planes (none here)."""
+        prm = kernel.pack_params(
             self._params,
             law_vmax_m_s=self._limits.max_speed_m_s,
             law_rmax_rad_s=self._limits.max_yaw_rate_rad_s,
             max_abs_input=MAX_ABS_INPUT,
         )
+        return prm, []
 
     def initial_memory(self, state: VehicleState, goal: Goal) -> HolonomicMemory:
         """Captured if the flight starts within the capture radius."""
@@ -257,22 +259,27 @@ class KernelLaw:
         """
         check_shapes(state, obstacles, goal)
         m = obstacles.count
-        prm = self._prm
+        prm, kin = self._prm, self._kin
         if prm is None:
-            packed = self._pack()
-            prm = self._prm = packed if self.backend == "compiled" else packed.tolist()
+            packed, planes = self._pack()
+            if self.backend == "compiled":
+                prm, kin = packed, np.array(planes, dtype=np.float64)
+            else:
+                prm, kin = packed.tolist(), planes
+            self._prm, self._kin = prm, kin
         yaw, goal_yaw = float(state.yaw_rad), float(goal.yaw_rad)
         if self.backend == "compiled":
             out: Any = np.empty(kernel.N_OUT)
             h: Any = np.empty(m)
             rows = self._rows
-            if rows.shape[0] < kernel.ROW * m:
-                rows = self._rows = np.empty(kernel.ROW * m)
+            need = kernel.ROW * (m + kin.shape[0] // kernel.PLANE + 1)
+            if rows.shape[0] < need:
+                rows = self._rows = np.empty(need)
             try:
                 code = self._fn(
                     state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m, yaw, goal_yaw,
                     obstacles.pos_ned_m.reshape(-1), obstacles.vel_ned_m_s.reshape(-1),
-                    obstacles.radius_m, prm,
+                    obstacles.radius_m, kin, prm,
                     memory.captured, out, h, rows,
                 )  # fmt: skip
             except TypeError:  # not float64 or not contiguous: convert (rare, so not first)
@@ -281,7 +288,7 @@ class KernelLaw:
                     for a in (state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m,
                               obstacles.pos_ned_m, obstacles.vel_ned_m_s, obstacles.radius_m)
                 )  # fmt: skip
-                code = self._fn(p, vel, g, yaw, goal_yaw, op, ov, rad, prm,
+                code = self._fn(p, vel, g, yaw, goal_yaw, op, ov, rad, kin, prm,
                                 memory.captured, out, h, rows)  # fmt: skip
         else:
             out = [0.0] * kernel.N_OUT
@@ -296,11 +303,12 @@ class KernelLaw:
                 np.asarray(obstacles.pos_ned_m, f64).ravel().tolist(),
                 np.asarray(obstacles.vel_ned_m_s, f64).ravel().tolist(),
                 np.asarray(obstacles.radius_m, f64).tolist(),
+                kin,
                 prm,
                 memory.captured,
                 out,
                 h,
-                [0.0] * (kernel.ROW * m),
+                [0.0] * (kernel.ROW * (m + len(kin) // kernel.PLANE + 1)),
             )
         status = code & kernel.STATUS_MASK
         if status >= kernel.ST_INVALID:

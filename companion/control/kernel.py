@@ -18,7 +18,8 @@ math only (``math`` functions numba supports), fixed-size tuples, arrays and lis
 with ``[i]``, sizes from ``len``, no objects. Pure: no I/O, clocks or logging.
 
 Layouts, all flat (in a loop, numba's row views of a 2-D array cost ~15 ns each): obstacle
-centres and velocities ``x0, y0, z0, x1, ...`` (3 m values); filter rows 5 values each,
+centres and velocities ``x0, y0, z0, x1, ...`` (3 m values); keep-in planes ``nx, ny, nz, c``
+each (inside where n.p + c >= 0, |n| = 1, see `companion.control.keepin`); filter rows 5 values,
 ``gx, gy, gz, drift, |g|^2`` as the barrier functions write them, ``nx, ny, nz, b, |n|^2`` (the
 half-space n.u >= b) after `lag_rows`.
 """
@@ -63,13 +64,20 @@ P_VMAX = 23
 P_RMAX = 24
 P_MAX_ABS = 25
 P_FILTER = 26  # 1: the CBF filter and its limits run after the law; 0: the law alone
-N_PARAMS = 27
+P_G1G2 = 27
+P_PLANES = 28  # number of keep-in planes in ``kin``
+P_CYL = 29  # 1: a keep-in vertical cylinder (P_CYL_N, P_CYL_E, P_CYL_R2)
+P_CYL_N = 30
+P_CYL_E = 31
+P_CYL_R2 = 32
+N_PARAMS = 33
 
 # Layout of the output vector ``out``.
 O_UX, O_UY, O_UZ, O_YAW_RATE, O_V1 = 0, 1, 2, 3, 4
 N_OUT = 5
 
 ROW = 5  # values per filter row
+PLANE = 4  # values per keep-in plane
 
 # Status (return value): the phase, or an error.
 PHASES = ("navigate", "captured", "goal_yield", "escape", "invalid_input", "numeric_fallback")
@@ -113,6 +121,44 @@ def clip_rate(rate: float, rmax: float) -> tuple[float, bool]:
 # -- the filter's rows: one half-space n.u >= b per barrier ---------------------------------------
 
 
+def keep_in_rows(p: Any, vel: Any, kin: Any, prm: Any, rows: Any, k: int) -> int:
+    """Append the keep-in rows (planes, then the cylinder) after row ``k``; return the count.
+
+    Plane h = n.p + c (|n| = 1): dh/dt = n.vel, d2h/dt2 = n.a; grad n, drift
+    (g1 + g2) n.vel + g1 g2 h. Cylinder h = r^2 - |d|^2, d the horizontal offset from its axis:
+    dh/dt = -2 d.vel, d2h/dt2 = -2 |vel_xy|^2 - 2 d.a; halved: grad -d, drift
+    -|vel_xy|^2 - (g1 + g2) d.vel + g1 g2 h / 2 (moving along the wall leaves the disc). On the
+    axis (d = 0) no direction decreases h, and the wall is a radius away: no row.
+    """
+    px, py, pz = p[0], p[1], p[2]
+    vx, vy, vz = vel[0], vel[1], vel[2]
+    g12 = prm[P_G12]
+    for i in range(int(prm[P_PLANES])):
+        j = PLANE * i
+        nx, ny, nz = kin[j], kin[j + 1], kin[j + 2]
+        h = nx * px + ny * py + nz * pz + kin[j + 3]
+        r = ROW * k
+        rows[r] = nx
+        rows[r + 1] = ny
+        rows[r + 2] = nz
+        rows[r + 3] = g12 * (nx * vx + ny * vy + nz * vz) + prm[P_G1G2] * h
+        rows[r + 4] = nx * nx + ny * ny + nz * nz
+        k += 1
+    if prm[P_CYL] != 0.0:
+        dx, dy = px - prm[P_CYL_N], py - prm[P_CYL_E]
+        dd = dx * dx + dy * dy
+        if dd > 1e-18:
+            h = prm[P_CYL_R2] - dd
+            r = ROW * k
+            rows[r] = -dx
+            rows[r + 1] = -dy
+            rows[r + 2] = 0.0
+            rows[r + 3] = -(vx * vx + vy * vy) - g12 * (dx * vx + dy * vy) + prm[P_HALF_G1G2] * h
+            rows[r + 4] = dd
+            k += 1
+    return k
+
+
 def lag_rows(rows: Any, count: int, vel: Any, tau_s: float) -> None:
     """Turn barrier rows (grad, drift) into half-spaces (n, b) under the assumed response.
 
@@ -128,8 +174,8 @@ def lag_rows(rows: Any, count: int, vel: Any, tau_s: float) -> None:
         rows[j + 3] = rows[j] * vx + rows[j + 1] * vy + rows[j + 2] * vz - tau_s * rows[j + 3]
 
 
-def sphere_rows(p: Any, vel: Any, op: Any, ov: Any, rad: Any, prm: Any, rows: Any) -> int:
-    """Write one row per obstacle into ``rows``; return how many (n = 0 gets none).
+def sphere_rows(p: Any, vel: Any, op: Any, ov: Any, rad: Any, prm: Any, rows: Any, k: int) -> int:
+    """Write one row per obstacle after row ``k``; return the count (n = 0 gets none).
 
     Sphere i: h = |n|^2 - R^2 with n = p - o_i and w = vel - eta_i; dh/dt = 2 n.w and
     d2h/dt2 = 2 |w|^2 + 2 n.a (the obstacle's acceleration neglected). Both halved: grad n,
@@ -139,7 +185,6 @@ def sphere_rows(p: Any, vel: Any, op: Any, ov: Any, rad: Any, prm: Any, rows: An
     px, py, pz = p[0], p[1], p[2]
     vx, vy, vz = vel[0], vel[1], vel[2]
     g12, half_g1g2 = prm[P_G12], prm[P_HALF_G1G2]
-    k = 0
     for i in range(len(rad)):
         j = 3 * i
         nx, ny, nz = px - op[j], py - op[j + 1], pz - op[j + 2]
@@ -417,6 +462,7 @@ def default_law(
     op: Any,
     ov: Any,
     rad: Any,
+    kin: Any,
     prm: Any,
     was_captured: bool,
     out: Any,
@@ -434,11 +480,12 @@ def default_law(
         op: Obstacle centres, flat (3 m).
         ov: Obstacle velocities, flat (3 m).
         rad: Radii (m).
+        kin: Keep-in planes, flat (`PLANE` values each; their number is ``prm[P_PLANES]``).
         prm: Parameters, see `pack_params`.
         was_captured: The law's memory.
         out: Written: ux, uy, uz, yaw rate, V (`N_OUT`).
         h_out: Written: h_i (m).
-        rows: Scratch for the filter rows (`ROW` values per obstacle).
+        rows: Scratch for the filter rows (`ROW` values per obstacle, plane and cylinder).
 
     Returns:
         status | CAPTURED_BIT (next memory) | limits mask << LIMIT_SHIFT, status in `PHASES`.
@@ -475,7 +522,11 @@ def default_law(
     if not math.isfinite(ux + uy + uz + yaw_rate):
         return ST_NUMERIC
     if prm[P_FILTER] != 0.0:
-        count = sphere_rows(p, vel, op, ov, rad, prm, rows)
+        # Keep-in rows first, obstacles last: where a limit and a zone conflict (an obstacle
+        # sinking onto a vehicle at the floor), the last projection wins, and the limits have
+        # their margin to give.
+        count = keep_in_rows(p, vel, kin, prm, rows, 0)
+        count = sphere_rows(p, vel, op, ov, rad, prm, rows, count)
         ux, uy, uz, yaw_rate, more = filter_command(ux, uy, uz, yaw_rate, vel, rows, count, prm)
         limits |= more
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz)):
@@ -502,6 +553,7 @@ _HELPERS = (
     clip_rate,
     wrap_pi,
     sphere_rows,
+    keep_in_rows,
     lag_rows,
     project_cyclic,
     filter_command,
@@ -513,8 +565,8 @@ _HELPERS = (
 
 _SIGNATURE = (
     "int64(float64[::1], float64[::1], float64[::1], float64, float64, float64[::1],"
-    " float64[::1], float64[::1], float64[::1], boolean, float64[::1], float64[::1],"
-    " float64[::1])"
+    " float64[::1], float64[::1], float64[::1], float64[::1], boolean, float64[::1],"
+    " float64[::1], float64[::1])"
 )
 
 KernelFn = Callable[..., int]
@@ -633,27 +685,39 @@ def pack_filter(
     prm: FloatArray,
     safety: Any,
     *,
+    sweeps: int,
     tau_s: float,
     vmax_m_s: float,
     rmax_rad_s: float,
     max_accel_m_s2: float,
+    planes: int = 0,
+    cylinder: tuple[float, float, float] | None = None,
 ) -> FloatArray:
     """Switch the filter on in ``prm`` (in place) and set its parameters; returns ``prm``.
 
     Args:
         prm: From `pack_params` (or zeros, for the filter behind another law).
-        safety: `SafetyParams`.
+        safety: `SafetyParams` (gains, acceleration clip).
+        sweeps: Most cyclic-projection sweeps.
         tau_s: Velocity time constant assumed by the filter.
         vmax_m_s: The filter's speed limit.
         rmax_rad_s: The filter's yaw-rate limit.
         max_accel_m_s2: The filter's acceleration limit (used with ``clip_accel``).
+        planes: Number of keep-in planes (``kin`` holds them).
+        cylinder: The keep-in cylinder (north, east, radius), or None.
     """
     g1, g2 = safety.g1_per_s, safety.g2_per_s
     prm[P_FILTER] = 1.0
+    prm[P_G1G2] = g1 * g2
+    prm[P_PLANES] = planes
+    if cylinder is not None:
+        prm[P_CYL] = 1.0
+        prm[P_CYL_N], prm[P_CYL_E] = cylinder[0], cylinder[1]
+        prm[P_CYL_R2] = cylinder[2] * cylinder[2]
     prm[P_TAU] = tau_s
     prm[P_G12] = g1 + g2
     prm[P_HALF_G1G2] = 0.5 * g1 * g2
-    prm[P_SWEEPS] = safety.sweeps
+    prm[P_SWEEPS] = sweeps
     prm[P_CLIP_ACCEL] = 1.0 if safety.clip_accel else 0.0
     prm[P_DMAX] = max_accel_m_s2 * tau_s
     prm[P_VMAX] = vmax_m_s

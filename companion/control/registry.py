@@ -15,6 +15,7 @@ from typing import Any
 
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.holonomic import HolonomicBLF, HolonomicParams
+from companion.control.keepin import KeepIn
 from companion.control.safety import DefaultLaw, SafetyParams
 
 LOCAL_LAWS = ("default", "holonomic")
@@ -38,9 +39,11 @@ def available_laws() -> tuple[str, ...]:
 def build_law(
     name: str,
     limits: VehicleLimits | None = None,
+    *,
     holonomic: HolonomicParams | None = None,
     safety: SafetyParams | None = None,
     backend: str = "auto",
+    keep_in: KeepIn | None = None,
 ) -> ControlLaw[Any]:
     """Return a fresh law.
 
@@ -51,6 +54,8 @@ def build_law(
         safety: Parameters of the safety filter (defaults: `SafetyParams()`).
         backend: ``auto``, ``python`` or ``compiled`` for ``default`` and ``holonomic`` (see
             `companion.control.kernel.kernel_for`); the paper's laws have one implementation.
+        keep_in: Keep-in limits (minimum height, geofence) for the default law's filter; the
+            other laws have no filter and fly without them (the daemon's failsafes remain).
 
     Raises:
         ValueError: For an unknown or unavailable name.
@@ -60,7 +65,7 @@ def build_law(
     if name == "holonomic":
         return HolonomicBLF(holonomic, lim, backend=backend)
     if name == "default":
-        return DefaultLaw(holonomic, safety, lim, backend=backend)
+        return DefaultLaw(holonomic, safety, lim, keep_in=keep_in, backend=backend)
     if name in PAPER_LAWS:
         module = _paper_module()
         if module is None:

@@ -45,6 +45,7 @@ from companion.control.holonomic import (
     check_shapes,
     hover_output,
 )
+from companion.control.keepin import KeepIn
 from companion.types import (
     ControlOutput,
     Diagnostics,
@@ -66,37 +67,55 @@ class SafetyParams:
         g1_per_s: Class-K gain of the first barrier condition psi1 = dh/dt + g1 h.
         g2_per_s: Gain of the second condition d(psi1)/dt + g2 psi1 >= 0.
         sweeps: Cyclic-projection sweeps over the half-spaces (stops early when all hold).
-        tau_s: Velocity-response time constant assumed by the correction; None uses
-            `VehicleLimits.tau_s`.
-        clip_accel: If true, also clip |u - vel| <= a_max tau so that the assumed first-order
-            response never demands more than the vehicle's acceleration (off by default: the
-            clip fights the correction when the vehicle is already too fast toward a zone).
+        keep_in_sweeps: The same with keep-in limits (the keep-in rows are projected first, the
+            obstacles last, so a zone wins a conflict and a limit gives up some of its margin).
+            A floor under an obstacle that sinks onto the vehicle is a narrow wedge of commands,
+            crossed by cyclic projection in small steps. In the 2000-scenario keep-in campaign
+            (seed 1) 20 sweeps left 1 kinematic run in a zone (1 cm), 50 none; the extra sweeps
+            cost only while a pass still moves the command.
+        keep_in_margin_m: How far inside its keep-in limits (minimum height, geofence) the
+            filter keeps the vehicle, so that the daemon's failsafes at the limits themselves
+            are never reached in nominal flight: the barrier's approach is asymptotic for the
+            modelled response, and a real one overshoots a little.
     """
 
     g1_per_s: float = 1.0
     g2_per_s: float = 2.0
     sweeps: int = 5
+    keep_in_sweeps: int = 50
     tau_s: float | None = None
     clip_accel: bool = False
+    keep_in_margin_m: float = 0.3
 
     def __post_init__(self) -> None:
         check_params(self, positive=("g1_per_s", "g2_per_s"))
-        if self.sweeps < 1:
-            raise ValueError("SafetyParams.sweeps must be >= 1")
+        if self.sweeps < 1 or self.keep_in_sweeps < 1:
+            raise ValueError("SafetyParams.sweeps and keep_in_sweeps must be >= 1")
         if self.tau_s is not None:
             check_params(self, non_negative=("tau_s",))
+        check_params(self, non_negative=("keep_in_margin_m",))
 
 
-def _filter_params(params: SafetyParams, limits: VehicleLimits, prm: FloatArray) -> FloatArray:
+def _filter_params(
+    params: SafetyParams, limits: VehicleLimits, keep_in: KeepIn | None, prm: FloatArray
+) -> tuple[FloatArray, list[float]]:
+    """The filter's part of the parameter vector, and the keep-in planes moved in by the margin."""
     tau = params.tau_s
-    return kernel.pack_filter(
+    inner = (keep_in or KeepIn()).shrunk(params.keep_in_margin_m)
+    cyl = inner.cylinder
+    has_keep_in = bool(inner.planes) or cyl is not None
+    kernel.pack_filter(
         prm,
         params,
+        sweeps=max(params.sweeps, params.keep_in_sweeps) if has_keep_in else params.sweeps,
         tau_s=limits.tau_s if tau is None else tau,
         vmax_m_s=limits.max_speed_m_s,
         rmax_rad_s=limits.max_yaw_rate_rad_s,
         max_accel_m_s2=limits.max_accel_m_s2,
+        planes=len(inner.planes),
+        cylinder=None if cyl is None else (cyl.north_m, cyl.east_m, cyl.radius_m),
     )
+    return prm, inner.plane_array()
 
 
 class DefaultLaw(KernelLaw):
@@ -114,6 +133,7 @@ class DefaultLaw(KernelLaw):
         safety: SafetyParams | None = None,
         limits: VehicleLimits | None = None,
         *,
+        keep_in: KeepIn | None = None,
         backend: str = "auto",
     ) -> None:
         """Build the law.
@@ -122,9 +142,11 @@ class DefaultLaw(KernelLaw):
             params: Parameters of the holonomic BLF (defaults: `HolonomicParams()`).
             safety: Parameters of the filter (defaults: `SafetyParams()`).
             limits: Vehicle limits of the law and the filter (defaults: `VehicleLimits()`).
+            keep_in: Where the filter keeps the vehicle (minimum height, geofence), or None.
             backend: ``auto``, ``python`` or ``compiled`` (see `kernel.kernel_for`).
         """
         self._safety = safety or SafetyParams()
+        self._keep_in = keep_in
         super().__init__(params or HolonomicParams(), limits or VehicleLimits(), backend)
 
     @property
@@ -137,8 +159,18 @@ class DefaultLaw(KernelLaw):
         self._safety = value
         self._prm = None
 
-    def _pack(self) -> FloatArray:
-        return _filter_params(self._safety, self.limits, super()._pack())
+    @property
+    def keep_in(self) -> KeepIn | None:
+        """Where the filter keeps the vehicle (minimum height, geofence), or None."""
+        return self._keep_in
+
+    @keep_in.setter
+    def keep_in(self, value: KeepIn | None) -> None:
+        self._keep_in = value
+        self._prm = None
+
+    def _pack(self) -> tuple[FloatArray, list[float]]:
+        return _filter_params(self._safety, self.limits, self._keep_in, super()._pack()[0])
 
 
 class SafetyFilter(Generic[M]):
@@ -153,6 +185,7 @@ class SafetyFilter(Generic[M]):
         inner: ControlLaw[M],
         params: SafetyParams | None = None,
         limits: VehicleLimits | None = None,
+        keep_in: KeepIn | None = None,
     ) -> None:
         """Build the filter.
 
@@ -161,21 +194,26 @@ class SafetyFilter(Generic[M]):
             params: Correction parameters (defaults: `SafetyParams()`).
             limits: Vehicle limits: speed, yaw rate, acceleration and tau (defaults:
                 `VehicleLimits()`).
+            keep_in: Where the filter keeps the vehicle (minimum height, geofence), or None.
         """
         self.inner = inner
+        self.keep_in = keep_in
         self.params = params or SafetyParams()
         self.limits = limits or VehicleLimits()
         self.name = f"{inner.name}+cbf"
         self._key: tuple[object, ...] = ()
         self._prm: list[float] = []
+        self._kin: list[float] = []
 
-    def _packed(self) -> list[float]:
-        if not (self._key and self._key[0] is self.params and self._key[1] is self.limits):
+    def _packed(self) -> tuple[list[float], list[float]]:
+        key = self._key
+        if not (key and key[0] is self.params and key[1] is self.limits and key[2] is self.keep_in):
             prm = np.zeros(kernel.N_PARAMS)
             prm[kernel.P_MAX_ABS] = MAX_ABS_INPUT
-            self._prm = _filter_params(self.params, self.limits, prm).tolist()
-            self._key = (self.params, self.limits)
-        return self._prm
+            packed, self._kin = _filter_params(self.params, self.limits, self.keep_in, prm)
+            self._prm = packed.tolist()
+            self._key = (self.params, self.limits, self.keep_in)
+        return self._prm, self._kin
 
     def initial_memory(self, state: VehicleState, goal: Goal) -> M:
         """The inner law's initial memory."""
@@ -196,7 +234,7 @@ class SafetyFilter(Generic[M]):
             return out, new_memory
         check_shapes(state, obstacles, goal)
         m = obstacles.count
-        prm = self._packed()
+        prm, kin = self._packed()
         f64 = np.float64
         p = np.asarray(state.pos_ned_m, f64).tolist()
         vel = np.asarray(state.vel_ned_m_s, f64).tolist()
@@ -213,8 +251,9 @@ class SafetyFilter(Generic[M]):
             and math.isfinite(ux + uy + uz + yaw_rate)
         ):
             return hover_output(m, "invalid_input"), new_memory
-        rows: Any = [0.0] * (kernel.ROW * m)
-        count = kernel.sphere_rows(p, vel, op, ov, rad, prm, rows)
+        rows: Any = [0.0] * (kernel.ROW * (m + len(kin) // kernel.PLANE + 1))
+        count = kernel.keep_in_rows(p, vel, kin, prm, rows, 0)
+        count = kernel.sphere_rows(p, vel, op, ov, rad, prm, rows, count)
         ux, uy, uz, yaw_rate, mask = kernel.filter_command(
             ux, uy, uz, yaw_rate, vel, rows, count, prm
         )

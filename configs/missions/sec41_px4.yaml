@@ -37,7 +37,10 @@ failsafe:
   actions: {pose_stale: hold, heartbeat_lost: hold, command_invalid: hold, safety_zone: hold,
             geofence: rtl, overrun: hold, obstacles_stale: hold}
   on_stop: hold
+# The default law flies inside the geofence and above vehicle.min_height_m, 0.3 m in from each
+# (controller.safety.keep_in_margin_m); the geofence failsafe acts only if the vehicle leaves it.
 geofence: {type: cylinder, center_ne_m: [0, 0], radius_m: 30, min_height_m: -1, max_height_m: 20}
+vehicle: {min_height_m: 1.0}        # lowest height above home the law flies (default 1 m)
 flight_log: out/sec41_px4.csv       # the whole run, tick by tick (null on a board: use flight_logs)
 flight_logs:                        # one CSV per flight (arming to disarming), oldest deleted
   dir: null                         # null: $LOGS_DIRECTORY under systemd, else off

@@ -83,6 +83,63 @@ def test_holonomic_law_without_the_filter_collides_on_the_lagged_model(scenarios
     assert stats.collided >= 20
 
 
+KEEP_IN_N = 150
+
+
+@pytest.fixture(scope="module")
+def keep_in_scenarios() -> list[campaign.Scenario]:
+    return campaign.generate_keep_in(KEEP_IN_N, SEED)
+
+
+def test_keep_in_scenarios_push_toward_the_floor_and_the_fence(keep_in_scenarios):
+    above = beside = statics = 0
+    for sc in keep_in_scenarios:
+        statics += sum(isinstance(o.motion, Static) for o in sc.obstacles)
+        assert sc.keep_in is not None and set(sc.keep_in.groups) == {"floor", "fence"}
+        for p in (sc.start.pos_ned_m, sc.goal.pos_ned_m):
+            assert 1.5 <= -p[2] <= 2.5  # 0.5-1.5 m above the 1 m floor
+            margins = sc.keep_in.margins_m(p)
+            assert margins["fence"] >= 0.5  # starts and ends inside the fence
+        assert 6.0 <= float(np.linalg.norm((sc.goal.pos_ned_m - sc.start.pos_ned_m)[:2])) <= 12.0
+        path = sc.goal.pos_ned_m - sc.start.pos_ned_m
+        for o in sc.obstacles:
+            if not isinstance(o.motion, Static):
+                continue  # a static sphere sits where the others cross: above or beside
+            rel = o.motion.state_at(0.0)[0] - sc.start.pos_ned_m
+            off = rel - float(rel @ path) / float(path @ path) * path
+            above += bool(-off[2] >= 0.19 * o.radius_m)  # centre 0.2-0.9 R up
+            beside += bool(abs(-off[2]) <= 0.21 * o.radius_m)  # 0.2-0.9 R sideways
+    assert above + beside >= statics > 50 and above > 0.3 * statics and beside > 0.3 * statics
+
+
+def _keep_in_ok(stats: campaign.Stats) -> None:
+    assert stats.n == KEEP_IN_N
+    assert stats.collided == 0, f"collisions in scenarios {stats.failed_indices}"
+    assert stats.floor_violations == 0 and stats.fence_violations == 0, stats.failed_indices
+    # The 0.3 m margin gives way where an obstacle wins a conflict, never all of it.
+    assert stats.min_floor_margin_m > 0.15 and stats.min_fence_margin_m > 0.15
+    # Some scenarios hover in front of a static sphere at the floor (the law does not see the
+    # limits; the filter stops it): 2-3 of 150 with this seed. Safe, but short of the goal.
+    assert stats.reached >= KEEP_IN_N - 5, f"not reached: {stats.failed_indices}"
+
+
+@pytest.mark.campaign
+@pytest.mark.parametrize("plant", ["lagged", "kinematic"])
+def test_default_law_never_leaves_its_keep_in_limits(keep_in_scenarios, plant):
+    (stats,) = campaign.aggregate(campaign.run(keep_in_scenarios, [("default", plant)]))
+    _keep_in_ok(stats)
+
+
+@pytest.mark.campaign
+def test_without_its_keep_in_terms_the_default_law_leaves_floor_and_fence(keep_in_scenarios):
+    # The same filter without the keep-in rows: the obstacles push the vehicle below the floor
+    # and through the fence (the keep-in campaign keeps its teeth).
+    run = campaign.run(keep_in_scenarios[:60], [(campaign.NO_KEEP_IN, "lagged")])
+    (stats,) = campaign.aggregate(run)
+    assert stats.floor_violations >= 10 and stats.fence_violations >= 10
+    assert stats.min_floor_margin_m < -0.3 and stats.min_fence_margin_m < -0.3
+
+
 def test_registry_builds_every_available_law_and_rejects_unknown_names():
     from companion.control.registry import available_laws, build_law
 

@@ -168,3 +168,17 @@ def test_compiled_without_numba_is_a_clear_error(
     assert isinstance(info.value, CompanionError)  # the CLI turns it into exit code 2
     auto = scenario.controller.model_copy(update={"backend": "auto"})
     assert auto.build(VehicleLimits()).backend == "python"  # type: ignore[attr-defined]
+
+
+def test_a_scenario_floor_is_optional_and_refuses_a_goal_beneath_it(tmp_path: Path) -> None:
+    free = load_scenario(write(tmp_path, MINIMAL))
+    assert free.vehicle.min_height_m is None and free.keep_in() is None
+    floored = {**MINIMAL, "vehicle": {"start_ned_m": [0, 0, -1], "min_height_m": 0.5}}
+    keep = load_scenario(write(tmp_path, floored)).keep_in()
+    assert keep is not None and keep.margins_m([0.0, 0.0, -1.0]) == {"floor": 0.5}
+    high = {**MINIMAL, "vehicle": {"start_ned_m": [0, 0, -1], "min_height_m": 1.0}}
+    reasons = problems(tmp_path, high)  # goal 1 m up, the law's floor at 1.3 m
+    assert any("vehicle.min_height_m" in r for r in reasons.values())
+    assert "vehicle.min_height_m" in problems(
+        tmp_path, {**MINIMAL, "vehicle": {"start_ned_m": [0, 0, -1], "min_height_m": -1}}
+    )

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from companion.config.mission import load_mission, mission_from_dict
+from companion.control.base import VehicleLimits
 from companion.daemon.geometry import (
     BoxFence,
     CylinderFence,
@@ -154,8 +155,6 @@ def test_the_law_comes_from_the_mission_else_the_scenario() -> None:
 
 
 def test_the_daemon_flies_plain_python_unless_the_mission_asks_for_compiled() -> None:
-    from companion.control.base import VehicleLimits
-
     base = ROOT / "configs"
     m = mission_from_dict({"scenario": "paper_exp1.yaml"}, "m.yaml", base)
     assert m.build_law(VehicleLimits()).backend == "python"  # type: ignore[attr-defined]
@@ -187,3 +186,60 @@ def test_a_daemon_built_with_the_defaults_never_imports_numba() -> None:
         [sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=60
     )
     assert done.returncode == 0, done.stderr
+
+
+def test_the_keep_in_limits_are_the_minimum_height_and_the_geofence() -> None:
+    base = ROOT / "configs"
+    m = mission_from_dict({"goals": [{"pos_ned_m": [5, 0, -3]}]}, "m.yaml", base)
+    assert m.config.vehicle.min_height_m == 1.0  # the documented default
+    assert m.keep_in().groups == ("floor",)
+    assert m.keep_in().margins_m([0.0, 0.0, -3.0]) == pytest.approx({"floor": 2.0})
+    box = {"type": "box", "min_ned_m": [-10, -10, -20], "max_ned_m": [10, 10, 1]}
+    m = mission_from_dict(
+        {"goals": [{"pos_ned_m": [5, 0, -3]}], "vehicle": {"min_height_m": 2.0}, "geofence": box},
+        "m.yaml",
+        base,
+    )
+    assert m.keep_in().margins_m([9.0, 0.0, -3.0]) == pytest.approx({"floor": 1.0, "fence": 1.0})
+    cyl = {"type": "cylinder", "radius_m": 8, "max_height_m": 20}
+    m = mission_from_dict({"goals": [{"pos_ned_m": [5, 0, -3]}], "geofence": cyl}, "m.yaml", base)
+    assert m.keep_in().cylinder is not None
+    assert m.keep_in().margins_m([6.0, 0.0, -3.0])["fence"] == pytest.approx(2.0)
+    # The daemon's default law flies inside them.
+    law = m.build_law(m.config.limits.build() if m.config.limits else VehicleLimits())
+    assert law.keep_in == m.keep_in()  # type: ignore[attr-defined]
+
+
+def test_goals_where_the_default_law_cannot_fly_are_refused_naming_them() -> None:
+    bad = problems({"goals": [{"pos_ned_m": [5, 0, -3]}, {"pos_ned_m": [5, 0, -0.8]}]})
+    assert "goals[1].pos_ned_m" in bad and "vehicle.min_height_m" in bad["goals[1].pos_ned_m"]
+    assert "goals[0].pos_ned_m" not in bad
+    # Within its tolerance of the law's floor (1 m + 0.3 m margin) is reachable.
+    ok = {"goals": [{"pos_ned_m": [5, 0, -1.2], "tolerance_m": 0.2}]}
+    mission_from_dict(ok, "m.yaml", ROOT / "configs")
+    fenced = {
+        "goals": [{"pos_ned_m": [9.9, 0, -3]}],
+        "geofence": {"type": "box", "min_ned_m": [-10, -10, -20], "max_ned_m": [10, 10, 1]},
+    }
+    assert "the geofence" in problems(fenced)["goals[0].pos_ned_m"]
+    # The paper's experiments (1 m up) bring their own floor; a mission that sets 1 m refuses.
+    exp1 = mission_from_dict({"scenario": "paper_exp1.yaml"}, "m.yaml", ROOT / "configs")
+    assert exp1.min_height_m == 0.5 and exp1.config.vehicle.min_height_m == 1.0
+    high = {"scenario": "paper_exp1.yaml", "vehicle": {"min_height_m": 1.0}}
+    assert "vehicle.min_height_m 1 " in problems(high)["scenario goal"]
+    # Only the default law enforces the limits, so only its goals are checked.
+    held = {"goals": [{"pos_ned_m": [5, 0, -0.5]}], "controller": {"law": "holonomic"}}
+    mission_from_dict(held, "m.yaml", ROOT / "configs")
+    assert "vehicle.min_height_m" in problems({"scenario": "paper_exp1.yaml",
+                                               "vehicle": {"min_height_m": -1}})  # fmt: skip
+
+
+def test_the_minimum_height_is_the_mission_s_else_the_scenario_s_else_one_metre() -> None:
+    base = ROOT / "configs"
+    assert mission_from_dict({"scenario": "paper_sec41.yaml"}, "m.yaml", base).min_height_m == 1.0
+    assert mission_from_dict({"scenario": "paper_exp1.yaml"}, "m.yaml", base).min_height_m == 0.5
+    own = {"scenario": "paper_exp1.yaml", "vehicle": {"min_height_m": 0.2}}
+    m = mission_from_dict(own, "m.yaml", base)
+    assert m.min_height_m == 0.2 and m.keep_in().margins_m([0, 0, -1])["floor"] == 0.8
+    law = m.build_law(VehicleLimits())
+    assert law.keep_in == m.keep_in()  # type: ignore[attr-defined]

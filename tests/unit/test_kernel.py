@@ -24,6 +24,7 @@ from companion import frames
 from companion.control import kernel
 from companion.control.base import VehicleLimits
 from companion.control.holonomic import HolonomicBLF, HolonomicMemory, HolonomicParams
+from companion.control.keepin import KeepIn
 from companion.control.registry import build_law
 from companion.control.safety import DefaultLaw, SafetyFilter, SafetyParams
 from companion.errors import DependencyError
@@ -38,15 +39,29 @@ def _laws(
     law: HolonomicParams | None = None,
     safety: SafetyParams | None = None,
     limits: VehicleLimits | None = None,
+    keep_in: KeepIn | None = None,
 ) -> list[object]:
     """The default law on every available backend, then SafetyFilter(HolonomicBLF)."""
     law = law or HolonomicParams()
     safety = safety or SafetyParams()
     lim = limits or VehicleLimits()
     backends = ["python", "compiled"] if HAVE_NUMBA else ["python"]
-    out: list[object] = [DefaultLaw(law, safety, lim, backend=b) for b in backends]
-    out.append(SafetyFilter(HolonomicBLF(law, lim, backend="python"), safety, lim))
+    out: list[object] = [DefaultLaw(law, safety, lim, keep_in=keep_in, backend=b) for b in backends]
+    out.append(SafetyFilter(HolonomicBLF(law, lim, backend="python"), safety, lim, keep_in))
     return out
+
+
+def _keep_in(kind: int, p: tuple[float, float, float]) -> KeepIn | None:
+    """None, a floor, a floor and a box, or a floor and a cylinder, all near ``p``."""
+    if kind == 0:
+        return None
+    floor = KeepIn.floor(max(0.0, -p[2] - 0.5))
+    if kind == 1:
+        return floor
+    if kind == 2:
+        lo, hi = (p[0] - 1.0, p[1] - 2.0, p[2] - 3.0), (p[0] + 2.0, p[1] + 0.5, 40.0)
+        return floor & KeepIn.box(lo, hi)
+    return floor & KeepIn.vertical_cylinder((p[0] + 1.5, p[1]), 2.0, -1.0, -p[2] + 2.0)
 
 
 def _holonomic(law: HolonomicParams | None = None) -> list[HolonomicBLF]:
@@ -97,9 +112,10 @@ vel = st.tuples(speed, speed, speed)
     clip_accel=st.booleans(),
     margin=st.sampled_from([0.0, 0.75]),
     side=st.sampled_from([0.0, 0.5]),
+    keep=st.integers(0, 3),
 )
 def test_every_backend_and_the_generic_filter_give_the_same_bits(
-    p, v, g, yaw, goal_yaw, obst, at_centre, near_goal, captured, clip_accel, margin, side
+    p, v, g, yaw, goal_yaw, obst, at_centre, near_goal, captured, clip_accel, margin, side, keep
 ) -> None:
     if near_goal:
         p = (g[0] + 0.1, g[1], g[2])  # inside the capture/release radii
@@ -112,7 +128,8 @@ def test_every_backend_and_the_generic_filter_give_the_same_bits(
         np.array([o[2] for o in obst], dtype=float),
     )
     state, goal = VehicleState(np.array(p), np.array(v), yaw), Goal(np.array(g), goal_yaw)
-    out, _ = _all_same(_laws(law, SafetyParams(clip_accel=clip_accel)), state, obs, goal, captured)
+    laws = _laws(law, SafetyParams(clip_accel=clip_accel), keep_in=_keep_in(keep, p))
+    out, _ = _all_same(laws, state, obs, goal, captured)
     _all_same(_holonomic(law), state, obs, goal, captured)
     # Never NaN, never beyond the limits (v1 may be nan: undefined inside a zone).
     lim = VehicleLimits()
@@ -124,7 +141,9 @@ def test_every_backend_and_the_generic_filter_give_the_same_bits(
 def test_every_phase_and_limit_is_reached_and_agrees() -> None:
     """A seeded sweep that must visit each phase and limit (else the comparison proves little)."""
     rng = np.random.default_rng(7)
+    keep_in = KeepIn.floor(1.0) & KeepIn.vertical_cylinder((0.0, 0.0), 7.0, -1.0, 9.0)
     laws = _laws(safety=SafetyParams(clip_accel=True))
+    fenced = _laws(safety=SafetyParams(clip_accel=True), keep_in=keep_in)
     holonomic = _holonomic()
     seen_phases: set[str] = set()
     seen_limits: set[str] = set()
@@ -145,6 +164,7 @@ def test_every_phase_and_limit_is_reached_and_agrees() -> None:
         captured = bool(rng.random() < 0.5)
         out, _ = _all_same(laws, state, obs, goal, captured)
         _all_same(holonomic, state, obs, goal, captured)
+        _all_same(fenced, state, obs, goal, captured)
         seen_phases.add(out.diagnostics.phase)
         seen_limits |= out.diagnostics.limits_active
     assert seen_phases >= {"navigate", "captured", "goal_yield", "escape"}

@@ -172,7 +172,7 @@ def test_each_row_is_the_cbf_condition_itself():
     rng = np.random.default_rng(9)
     tau, g1, g2 = 0.4, 1.0, 2.0
     prm = kernel.pack_filter(
-        np.zeros(kernel.N_PARAMS), SafetyParams(g1_per_s=g1, g2_per_s=g2),
+        np.zeros(kernel.N_PARAMS), SafetyParams(g1_per_s=g1, g2_per_s=g2), sweeps=5,
         tau_s=tau, vmax_m_s=3.0, rmax_rad_s=1.5, max_accel_m_s2=3.0,
     ).tolist()  # fmt: skip
     for m in (1, 5, 40):
@@ -189,6 +189,7 @@ def test_each_row_is_the_cbf_condition_itself():
             r.tolist(),
             prm,
             rows,
+            0,
         )
         assert count == m
         kernel.lag_rows(rows, count, vel.tolist(), tau)
@@ -207,7 +208,7 @@ def test_a_vehicle_at_a_centre_gets_no_row():
     rows = [0.0] * kernel.ROW
     prm = [0.0] * kernel.N_PARAMS
     assert kernel.sphere_rows([1.0, 2.0, 3.0], [0.0] * 3, [1.0, 2.0, 3.0], [0.0] * 3,
-                              [0.5], prm, rows) == 0  # fmt: skip
+                              [0.5], prm, rows, 0) == 0  # fmt: skip
 
 
 def test_project_cyclic_reports_no_change_when_feasible():
