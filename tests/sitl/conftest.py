@@ -16,6 +16,7 @@ set but points at nothing is an error, not a skip.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -115,7 +116,9 @@ def record(request: pytest.FixtureRequest) -> Callable[..., None]:
                 "armable_after_s": round(f.armable_after_s, 1),
             }
         )
-        row.update({k: (round(v, 3) if isinstance(v, float) else v) for k, v in numbers.items()})
+        for k, v in numbers.items():
+            # JSON has no infinity: "never" is null.
+            row[k] = (round(v, 3) if math.isfinite(v) else None) if isinstance(v, float) else v
 
     return write
 

@@ -422,9 +422,11 @@ class GroundLink:
         if name not in mapping:
             raise KeyError(f"unknown mode {name!r} for this autopilot: {sorted(mapping)}")
         mode = mapping[name]
-        with self._lock:
-            self._conn.target_system = self.target_system
-            self._conn.set_mode(mode)
+        if isinstance(mode, tuple):  # PX4: (base_mode, main_mode, sub_mode)
+            base, main, sub = mode
+            self.command(176, float(base), float(main), float(sub))
+        else:  # ArduPilot: the mode number
+            self.command(176, 1.0, float(mode))
 
     def set_param(self, name: str, value: float, timeout_s: float = 5.0) -> None:
         """PARAM_SET and wait for the PARAM_VALUE that confirms it."""
@@ -879,58 +881,25 @@ def speed3(s: Sample) -> float:
 
 
 def stop_after(
-    samples: Sequence[Sample], t0: float, below_m_s: float = 0.1, dwell_s: float = 0.5
+    samples: Sequence[Sample],
+    t0: float,
+    below_m_s: float = 0.1,
+    dwell_s: float = 0.5,
+    horizontal: bool = False,
 ) -> tuple[float, float] | None:
-    """Distance flown from t0 until the speed stays below ``below_m_s`` for ``dwell_s``; when."""
+    """Distance flown from t0 until the speed stays below ``below_m_s`` for ``dwell_s``; when.
+
+    With ``horizontal`` the horizontal speed and distance only (a vehicle that lands after a
+    stop has stopped horizontally).
+    """
     after = [s for s in samples if s.t >= t0]
     if not after:
         return None
+    speed = speed_h if horizontal else speed3
     start = after[0]
     for i, s in enumerate(after):
         window = [w for w in after[i:] if w.t <= s.t + dwell_s]
-        if window[-1].t - s.t >= dwell_s * 0.9 and all(speed3(w) < below_m_s for w in window):
-            return math.dist(start.pos, s.pos), s.t - t0
+        if window[-1].t - s.t >= dwell_s * 0.9 and all(speed(w) < below_m_s for w in window):
+            d = math.dist(start.pos[:2], s.pos[:2]) if horizontal else math.dist(start.pos, s.pos)
+            return d, s.t - t0
     return None
-
-
-def engage(
-    f: Flight,
-    mission: dict[str, Any],
-    *,
-    obstacles: Sequence[Obstacle] | None = None,
-    airborne_m: float = 2.5,
-    timeout_s: float = 60.0,
-) -> float:
-    """Start the publisher (if obstacles) and the daemon; wait until it flies at height.
-
-    The obstacles' motion starts when the vehicle is airborne (they wait at their t = 0 state),
-    so they cross the path as the case intends rather than during the takeoff.
-
-    Returns:
-        The monotonic time at which the vehicle was airborne in the guided mode.
-    """
-    if obstacles is not None:
-        endpoint = mission["zenoh"]["listen_endpoints"][0]
-        f.tracks = TrackPublisher(endpoint, obstacles)
-    f.start_daemon(mission)
-    if f.tracks is not None:
-        # The daemon listens; connect once it is up (Zenoh retries the connect by itself too).
-        time.sleep(1.0)
-        f.tracks.open()
-    try:
-        wait_for(
-            lambda: f.ground.mode == f.sitl.guided_mode and f.ground.height_m() > airborne_m,
-            timeout_s,
-            f"the daemon to take off to {airborne_m} m in {f.sitl.guided_mode}",
-        )
-    except TimeoutError as exc:
-        raise AssertionError(f"{exc}\n{f.diagnostics()}") from exc
-    t = time.monotonic()
-    if f.tracks is not None:
-        f.tracks.go()
-    return t
-
-
-def distance_to(s: Sample, goal: Sequence[float]) -> float:
-    """Distance from a sample to a NED point."""
-    return math.dist(s.pos, goal)

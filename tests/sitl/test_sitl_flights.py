@@ -263,16 +263,18 @@ def test_sigkill_stopping_distance(
     f.daemon.signal(signal.SIGKILL)
     t_kill = time.monotonic()
     time.sleep(10.0)
-    stop = h.stop_after(f.ground.rec.samples, t_kill)
+    stop = h.stop_after(f.ground.rec.samples, t_kill, horizontal=True)
     window = f.ground.rec.between(t_kill)
     drop = max(-before.pos[2] - (-s.pos[2]) for s in window)
     dist, t_stop = stop if stop is not None else (math.inf, math.inf)
+    left = [t for t, m, _a in f.ground.rec.modes if t >= t_kill and m != f.sitl.guided_mode]
     record(
         f,
         speed_at_kill_m_s=h.speed3(before),
         stopping_distance_m=dist,
         stop_time_s=t_stop,
         height_drop_m=drop,
+        left_guided_after_s=(left[0] - t_kill) if left else None,
         modes_after_kill=f.ground.rec.modes_after(t_kill),
     )
     assert stop is not None, "never stopped within 10 s"
@@ -296,7 +298,7 @@ def test_sigterm_commands_a_stick_free_hold(
     t_term = time.monotonic()
     code = f.daemon.wait(10.0)
     m = hold_failsafe_checks(f, t_term, autopilot)
-    stop = h.stop_after(f.ground.rec.samples, t_term)
+    stop = h.stop_after(f.ground.rec.samples, t_term, horizontal=True)
     record(
         f,
         speed_at_term_m_s=h.speed3(before),
