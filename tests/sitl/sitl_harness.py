@@ -903,3 +903,46 @@ def stop_after(
             d = math.dist(start.pos[:2], s.pos[:2]) if horizontal else math.dist(start.pos, s.pos)
             return d, s.t - t0
     return None
+
+
+def engage(
+    f: Flight,
+    mission: dict[str, Any],
+    *,
+    obstacles: Sequence[Obstacle] | None = None,
+    airborne_m: float = 2.5,
+    timeout_s: float = 60.0,
+) -> float:
+    """Start the publisher (if obstacles) and the daemon; wait until it flies at height.
+
+    The obstacles' motion starts when the vehicle is airborne (they wait at their t = 0 state),
+    so they cross the path as the case intends rather than during the takeoff.
+
+    Returns:
+        The monotonic time at which the vehicle was airborne in the guided mode.
+    """
+    if obstacles is not None:
+        endpoint = mission["zenoh"]["listen_endpoints"][0]
+        f.tracks = TrackPublisher(endpoint, obstacles)
+    f.start_daemon(mission)
+    if f.tracks is not None:
+        # The daemon listens; connect once it is up (Zenoh retries the connect by itself too).
+        time.sleep(1.0)
+        f.tracks.open()
+    try:
+        wait_for(
+            lambda: f.ground.mode == f.sitl.guided_mode and f.ground.height_m() > airborne_m,
+            timeout_s,
+            f"the daemon to take off to {airborne_m} m in {f.sitl.guided_mode}",
+        )
+    except TimeoutError as exc:
+        raise AssertionError(f"{exc}\n{f.diagnostics()}") from exc
+    t = time.monotonic()
+    if f.tracks is not None:
+        f.tracks.go()
+    return t
+
+
+def distance_to(s: Sample, goal: Sequence[float]) -> float:
+    """Distance from a sample to a NED point."""
+    return math.dist(s.pos, goal)
