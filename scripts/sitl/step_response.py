@@ -52,6 +52,11 @@ def stream(g: h.GroundLink, vel: tuple[float, float, float], seconds: float) -> 
 
 def fit_step(t: np.ndarray, v: np.ndarray, t_step: float, v0: float, v1: float) -> dict[str, float]:
     """First order plus dead time, by grid search; and the measured peak accel and jerk."""
+    before = (t >= t_step - 0.3) & (t < t_step)
+    if before.any():
+        # The measured velocity at the step, not the nominal one: after a slow "on" edge the
+        # vehicle may not have reached the commanded speed when the "off" step comes.
+        v0 = float(np.mean(v[before]))
     sel = (t >= t_step - 0.2) & (t <= t_step + 4.0)
     t, v = t[sel] - t_step, v[sel]
     best = (math.inf, 0.0, 0.0)
@@ -155,10 +160,13 @@ def measure(f: h.Flight, amplitudes: list[float], settle_s: float) -> list[dict[
         v = np.array([s.vel[i] for s in samples])
         for edge, t_step, v0, v1 in (("on", t_on, 0.0, amp), ("off", t_off, amp, 0.0)):
             row = {"autopilot": f.sitl.name, "version": f.sitl.version, "axis": axis,
-                   "step_m_s": amp, "edge": edge, **fit_step(t, v, t_step, v0, v1)}  # fmt: skip
+                   "step_m_s": amp, "edge": edge, **fit_step(t, v, t_step, v0, v1),
+                   "t_s": [round(x - t_step, 3) for x in t.tolist()],
+                   "v_m_s": [round(x, 3) for x in v.tolist()]}  # fmt: skip
             rows.append(row)
             print(json.dumps({k: round(x, 3) if isinstance(x, float) else x
-                              for k, x in row.items()}), flush=True)  # fmt: skip
+                              for k, x in row.items() if k not in ("t_s", "v_m_s")}),
+                  flush=True)  # fmt: skip
     return rows
 
 
@@ -185,7 +193,8 @@ def main() -> int:
         sitl = h.Px4Sitl(args.px4.resolve(), workdir)
     f = h.Flight(sitl)
     try:
-        f.boot(sticks=h.STICKS_CENTRED if args.ardupilot else None)
+        # ArduCopter arms in GUIDED only with the throttle low; GUIDED ignores the sticks.
+        f.boot(sticks=h.STICKS_AT_REST if args.ardupilot else None)
         f.ground.request_streams(RATE_HZ)
         for item in args.param:
             name, value = item.split("=", 1)

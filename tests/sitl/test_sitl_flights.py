@@ -63,21 +63,27 @@ def crossing_obstacles() -> list[h.Obstacle]:
 
 
 def hold_failsafe_checks(
-    f: Flight, t_fs: float, autopilot: str, hold_s: float = 6.0
-) -> dict[str, float]:
+    f: Flight, t_fs: float, autopilot: str, hold_s: float = 8.0
+) -> dict[str, Any]:
     """After a failsafe to hold at t_fs: stopped near where it was, height held (ground truth)."""
     f.ground.wait_mode(HOLD_NAMES[autopilot], 5.0)
-    time.sleep(hold_s)
+    time.sleep(max(0.0, t_fs + hold_s - time.monotonic()))
     window = f.ground.rec.between(t_fs)
     h0 = -window[0].pos[2]
     drop = max(h0 - (-s.pos[2]) for s in window)
     travel = max(math.dist(window[0].pos[:2], s.pos[:2]) for s in window)
     settled = [s for s in window if s.t > t_fs + hold_s - 1.0]
+    # Horizontal and vertical speed once a second after the event (diagnosis of slow holds).
+    profile = []
+    for k in range(int(hold_s)):
+        s = min(window, key=lambda w, k=k: abs(w.t - t_fs - k))
+        profile.append((round(h.speed_h(s), 2), round(s.vel[2], 2)))
     return {
         "height_drop_m": drop,
         "travel_m": travel,
         "final_speed_m_s": max(h.speed3(s) for s in settled),
         "height_m": h0,
+        "speed_profile_h_v": profile,
     }
 
 
