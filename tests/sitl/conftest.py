@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import subprocess
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -103,6 +104,16 @@ def booted(request: pytest.FixtureRequest) -> Iterator[Callable[..., h.Flight]]:
 _ROW = pytest.StashKey[dict[str, Any]]()
 
 
+def _daemon_commit() -> str:
+    """The commit of the daemon under test (results rows say which code flew)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=h.ROOT,
+                             capture_output=True, text=True, timeout=5, check=True)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.stdout.strip()
+
+
 @pytest.fixture
 def record(request: pytest.FixtureRequest) -> Callable[..., None]:
     """``record(flight, **numbers)``: the case's measured numbers, written with its outcome."""
@@ -137,9 +148,12 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
             if hasattr(report, "wasxfail")
             else report.outcome
         )
+        if report.failed and "XPASS(strict)" in str(report.longrepr):
+            outcome = "xpassed-strict"  # the feature landed: unmark the case
         line = {
             "case": item.name,
             "outcome": outcome,
+            "daemon_commit": _daemon_commit(),
             "duration_s": round(report.duration, 1),
             "utc": round(time.time()),
             **row,
