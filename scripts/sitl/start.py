@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,24 +28,14 @@ import sitl_harness as h  # noqa: E402
 def main() -> int:
     """CLI."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--ardupilot", type=Path, help="arducopter SITL binary")
-    src.add_argument("--px4", type=Path, help="px4_sitl_default/rootfs directory")
-    p.add_argument("--defaults", type=Path, help="ArduCopter defaults (copter.parm)")
+    h.add_sitl_arguments(p)
     args = p.parse_args()
-    workdir = Path(tempfile.mkdtemp(prefix="blf-sitl-"))
-    if args.ardupilot is not None:
-        binary = args.ardupilot.resolve()
-        defaults = args.defaults or (
-            binary.parents[3] / "Tools" / "autotest" / "default_params" / "copter.parm"
-        )
-        sitl: h.Sitl = h.ArduCopterSitl(binary, defaults, workdir)
-    else:
-        sitl = h.Px4Sitl(args.px4.resolve(), workdir)
+    sitl = h.sitl_from_arguments(args, "blf-sitl-")
     f = h.Flight(sitl)
     try:
         f.boot(sticks=None)
-        print(f"{sitl.name} {sitl.version} armable after {f.armable_after_s:.1f} s in {workdir}")
+        print(f"{sitl.name} {sitl.version}: armable after {f.armable_after_s:.1f} s")
+        print(f"  directory:              {sitl.workdir}")
         print(f"  mission connection.url: {sitl.daemon_url}")
         print(f"  ground station link:    {sitl.ground_url} (in use by this script)")
         while sitl.alive():

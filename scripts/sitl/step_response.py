@@ -22,7 +22,6 @@ import argparse
 import json
 import math
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -173,24 +172,13 @@ def measure(f: h.Flight, amplitudes: list[float], settle_s: float) -> list[dict[
 def main() -> int:
     """CLI."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--ardupilot", type=Path, help="arducopter SITL binary")
-    src.add_argument("--px4", type=Path, help="px4_sitl_default/rootfs directory")
-    p.add_argument("--defaults", type=Path, help="ArduCopter defaults (copter.parm)")
+    h.add_sitl_arguments(p)
     p.add_argument("--amplitudes", type=float, nargs="+", default=[1.0, 2.0, 3.0])
     p.add_argument("--settle-s", type=float, default=6.0)
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     p.add_argument("--json", type=Path, help="write all rows to this file")
     args = p.parse_args()
-    workdir = Path(tempfile.mkdtemp(prefix="blf-step-"))
-    if args.ardupilot is not None:
-        binary = args.ardupilot.resolve()
-        defaults = args.defaults or (
-            binary.parents[3] / "Tools" / "autotest" / "default_params" / "copter.parm"
-        )
-        sitl: h.Sitl = h.ArduCopterSitl(binary, defaults, workdir)
-    else:
-        sitl = h.Px4Sitl(args.px4.resolve(), workdir)
+    sitl = h.sitl_from_arguments(args, "blf-step-")
     f = h.Flight(sitl)
     try:
         # ArduCopter arms in GUIDED only with the throttle low; GUIDED ignores the sticks.

@@ -40,11 +40,7 @@ def _ardupilot_paths() -> tuple[Path, Path] | str:
         pytest.fail(f"{h.ENV_ARDUPILOT_BIN}={value} is not an executable file")
     defaults_env = os.environ.get(h.ENV_ARDUPILOT_DEFAULTS)
     # build/sitl/bin/arducopter -> the checkout's Tools/autotest/default_params/copter.parm
-    defaults = (
-        Path(defaults_env)
-        if defaults_env
-        else binary.parents[3] / "Tools" / "autotest" / "default_params" / "copter.parm"
-    )
+    defaults = Path(defaults_env) if defaults_env else h.default_ardupilot_defaults(binary)
     if not defaults.is_file():
         pytest.fail(f"no ArduCopter defaults at {defaults}: set {h.ENV_ARDUPILOT_DEFAULTS}")
     return binary, defaults

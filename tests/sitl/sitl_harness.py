@@ -24,6 +24,7 @@ daemon's log.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import math
 import os
@@ -946,3 +947,28 @@ def engage(
 def distance_to(s: Sample, goal: Sequence[float]) -> float:
     """Distance from a sample to a NED point."""
     return math.dist(s.pos, goal)
+
+
+# ------------------------------------------------------------------------- scripts' CLI
+
+
+def default_ardupilot_defaults(binary: Path) -> Path:
+    """``build/sitl/bin/arducopter`` -> ``Tools/autotest/default_params/copter.parm`` beside it."""
+    return binary.parents[3] / "Tools" / "autotest" / "default_params" / "copter.parm"
+
+
+def add_sitl_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--ardupilot BIN [--defaults PARM] | --px4 ROOTFS`` (scripts/sitl)."""
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--ardupilot", type=Path, help="arducopter SITL binary")
+    src.add_argument("--px4", type=Path, help="px4_sitl_default/rootfs directory")
+    parser.add_argument("--defaults", type=Path, help="ArduCopter defaults (copter.parm)")
+
+
+def sitl_from_arguments(args: argparse.Namespace, prefix: str) -> Sitl:
+    """The SITL those arguments name, in a fresh temporary directory."""
+    workdir = Path(tempfile.mkdtemp(prefix=prefix))
+    if args.ardupilot is not None:
+        binary = args.ardupilot.resolve()
+        return ArduCopterSitl(binary, args.defaults or default_ardupilot_defaults(binary), workdir)
+    return Px4Sitl(args.px4.resolve(), workdir)
