@@ -33,7 +33,6 @@ ISSUE9_FAILSTOP = (
     "daemon dies (or the daemon refuses a setpoint-loss timeout that is longer)"
 )
 ISSUE9_KEEPIN = "issue 9: keep-in limits (geofence, min height) in the safety filter"
-ISSUE10_RECONNECT = "issue 10: reconnect after TCP end-of-stream/reset, then failsafe, no re-engage"
 
 Booted = Callable[..., Flight]
 Record = Callable[..., None]
@@ -359,11 +358,8 @@ def test_min_height_is_a_keep_in_limit(
 # ------------------------------------------------------------------------------------- link
 
 
-def test_reconnect_after_tcp_drop(
-    booted: Booted, record: Record, request: pytest.FixtureRequest
-) -> None:
+def test_reconnect_after_tcp_drop(booted: Booted, record: Record) -> None:
     """The daemon's TCP link is reset for 2 s: it reconnects, fails safe, never re-engages."""
-    xfail_if(request, True, ISSUE10_RECONNECT)
     f = booted("ardupilot")
     assert isinstance(f.sitl, h.ArduCopterSitl)
     f.proxy = h.TcpProxy(f.sitl.daemon_port)
@@ -371,26 +367,34 @@ def test_reconnect_after_tcp_drop(
     h.engage(f, cruise(f, goal, url=f"tcp:127.0.0.1:{f.proxy.port}"))
     f.ground.set_sticks(STICKS_CENTRED)  # isolate the link: a LOITER hold then holds height
     h.wait_for(lambda: h.speed_h(f.ground.last()) > 0.8, 30.0, "cruise")
-    f.proxy.drop(refuse_s=2.0)
+    proxy = f.proxy
+    proxy.drop(refuse_s=2.0)
     t_drop = time.monotonic()
     reconnected = True
     try:
-        h.wait_for(lambda: len(f.proxy.accepted) >= 2, 15.0, "the daemon to reconnect")  # type: ignore[union-attr]
+        h.wait_for(lambda: len(proxy.accepted) >= 2, 15.0, "the daemon to reconnect")
     except TimeoutError:
         reconnected = False
-    t_rc = f.proxy.accepted[-1] if reconnected else math.nan
-    time.sleep(6.0)
+    t_rc = proxy.accepted[-1] if reconnected else math.nan
+    try:
+        t_hold = f.ground.wait_mode(HOLD_NAMES["ardupilot"], 10.0)
+    except TimeoutError:
+        t_hold = math.nan
+    time.sleep(8.0)
     modes = f.ground.rec.modes_after(t_drop)
-    after = f.ground.rec.between(t_drop + 8.0)
     start = f.ground.rec.between(t_drop)[0]
-    moved_on = max(s.pos[0] for s in after) - start.pos[0] if after else math.nan
+    held = f.ground.rec.between(t_hold + 3.0) if math.isfinite(t_hold) else []
+    drift = max(math.dist(held[0].pos[:2], s.pos[:2]) for s in held) if held else math.nan
     record(
         f,
         reconnected=reconnected,
         reconnect_after_s=t_rc - t_drop,
+        hold_after_reconnect_s=t_hold - t_rc,
+        flown_while_disconnected_m=math.dist(start.pos[:2], held[0].pos[:2]) if held else None,
+        drift_in_hold_m=drift,
         modes=modes,
-        north_progress_after_m=moved_on,
     )
     assert reconnected, f"no reconnection within 15 s\n{f.diagnostics()}"
-    assert f.ground.mode in HOLD_NAMES["ardupilot"], f"not failed safe after reconnect: {modes}"
-    assert moved_on < 3.0, f"resumed toward the goal after reconnecting: {moved_on:.1f} m"
+    assert math.isfinite(t_hold), f"no hold after the reconnect: {modes}\n{f.diagnostics()}"
+    assert f.sitl.guided_mode not in f.ground.rec.modes_after(t_hold), f"re-engaged: {modes}"
+    assert drift < 1.0, f"moved {drift:.1f} m in the hold after the reconnect"
