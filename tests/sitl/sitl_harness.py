@@ -282,8 +282,8 @@ class Recording:
         return [s for s in self.samples if t0 <= s.t <= t1]
 
     def modes_after(self, t0: float) -> list[str]:
-        """Distinct modes seen from t0 on, in order."""
-        out: list[str] = []
+        """The mode in force at t0, then every different mode seen after it, in order."""
+        out = [mode for t, mode, _ in self.modes if t < t0][-1:]
         for t, mode, _ in self.modes:
             if t >= t0 and (not out or out[-1] != mode):
                 out.append(mode)
