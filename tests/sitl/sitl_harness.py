@@ -913,6 +913,7 @@ def engage(
     obstacles: Sequence[Obstacle] | None = None,
     airborne_m: float = 2.5,
     timeout_s: float = 60.0,
+    start_motion: bool = True,
 ) -> float:
     """Start the publisher (if obstacles) and the daemon; wait until it flies at height.
 
@@ -939,7 +940,7 @@ def engage(
     except TimeoutError as exc:
         raise AssertionError(f"{exc}\n{f.diagnostics()}") from exc
     t = time.monotonic()
-    if f.tracks is not None:
+    if f.tracks is not None and start_motion:
         f.tracks.go()
     return t
 

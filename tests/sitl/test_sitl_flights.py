@@ -337,21 +337,27 @@ def test_geofence_is_a_keep_in_limit(
 def test_min_height_is_a_keep_in_limit(
     booted: Booted, record: Record, request: pytest.FixtureRequest
 ) -> None:
-    """An obstacle that pushes the vehicle toward the floor: never below 1.0 m (the default)."""
+    """An obstacle descends onto the held goal: the vehicle yields, never below 1.0 m (default)."""
     xfail_if(request, True, ISSUE9_KEEPIN)
     f = booted("ardupilot")
-    goal = (12.0, 0.0, -1.6)
+    goal = (6.0, 0.0, -1.5)
     zport = h.free_port()
-    # A large sphere just above the path: the way under it runs close to the ground.
-    roof = [h.static("roof", 1.5, (6.0, 0.0, -3.6))]
-    t0 = h.engage(
-        f, cruise(f, goal, zenoh_port=zport, takeoff_height_m=1.8), obstacles=roof, airborne_m=1.5
-    )
+    # 0.3 m off the goal's vertical, from 4.5 m up at 0.5 m/s, on through the ground: the
+    # barrier pushes the vehicle mostly downward, toward the floor.
+    falling = h.linear("falling", 0.8, (6.3, 0.0, -4.5), (0.0, 0.0, 0.5))
+    mission = cruise(f, goal, zenoh_port=zport, takeoff_height_m=1.5)
+    f.tracks = h.TrackPublisher(mission["zenoh"]["listen_endpoints"][0], [falling])
+    t0 = h.engage(f, mission, airborne_m=1.3, start_motion=False)
+    tracks = f.tracks
     try:
         h.wait_for(lambda: h.distance_to(f.ground.last(), goal) < 0.3, 60.0, "arrival")
+        time.sleep(1.0)
+        tracks.go()
+        time.sleep(12.0)  # 4.5 m at 0.5 m/s: through the goal's height and into the ground
     finally:
         lowest = min(-s.pos[2] for s in f.ground.rec.between(t0))
-        record(f, min_height_m=lowest)
+        clearance = tracks.clearance(f.ground.rec.between(t0), 0.25)
+        record(f, min_height_m=lowest, min_clearance_m=clearance)
     assert lowest >= 0.95, f"went down to {lowest:.2f} m (minimum height 1.0 m)"
 
 
