@@ -37,13 +37,16 @@ def main() -> int:
     print("| case | autopilot | result | min clearance (m) | stopping distance (m) "
           "| hold error max (m) | other |")  # fmt: skip
     print("|---|---|---|---|---|---|---|")
-    shown = {"case", "autopilot", "version", "outcome", "utc", "duration_s", "armable_after_s",
-             "min_clearance_m", "stopping_distance_m", "hold_error_max_m"}  # fmt: skip
+    # The other numbers worth a column's glance; the JSON lines keep everything.
+    other_keys = ("time_to_goal_s", "speed_at_kill_m_s", "speed_at_term_m_s",
+                  "left_guided_after_s", "height_drop_m", "final_speed_m_s", "yaw_rate_max_rad_s",
+                  "modes_after_pilot", "modes_after_kill", "max_north_m", "min_height_m",
+                  "reconnect_after_s", "flown_while_disconnected_m", "drift_in_hold_m")  # fmt: skip
     for (case, _), row in sorted(rows.items()):
         other = ", ".join(
             f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
             for k, v in row.items()
-            if k not in shown
+            if k in other_keys and v is not None
         )
         print(
             f"| `{case.removeprefix('test_')}` | {row.get('autopilot', '')} "

@@ -191,7 +191,7 @@ def test_pilot_override_is_final(
     state: str, booted: Booted, record: Record, request: pytest.FixtureRequest
 ) -> None:
     """ArduCopter: once the pilot picks a mode, the daemon never changes it again."""
-    xfail_if(request, state in ("engaging", "failsafe", "arrived"), ISSUE9_PILOT)
+    xfail_if(request, state in ("failsafe", "arrived"), ISSUE9_PILOT)
     f = booted("ardupilot")
     goal = (10.0, 0.0, -3.0)
     zport = h.free_port()
