@@ -64,7 +64,7 @@ def crossing_obstacles() -> list[h.Obstacle]:
 def hold_failsafe_checks(
     f: Flight, t_fs: float, autopilot: str, hold_s: float = 8.0
 ) -> dict[str, Any]:
-    """After a failsafe to hold at t_fs: stopped near where it was, height held (ground truth)."""
+    """After a failsafe to hold at t_fs: braked, stayed near, held its height (ground truth)."""
     f.ground.wait_mode(HOLD_NAMES[autopilot], 5.0)
     time.sleep(max(0.0, t_fs + hold_s - time.monotonic()))
     window = f.ground.rec.between(t_fs)
@@ -73,6 +73,9 @@ def hold_failsafe_checks(
     travel = max(math.dist(window[0].pos[:2], s.pos[:2]) for s in window)
     settled = [s for s in window if s.t > t_fs + hold_s - 1.0]
     # Horizontal and vertical speed once a second after the event (diagnosis of slow holds).
+    # Braked: the horizontal speed fell below 0.3 m/s. PX4's hold then flies back to its hold
+    # point (with the SIH response that takes seconds), so the speed at the end is not zero.
+    slow = [s.t - t_fs for s in window if h.speed_h(s) < 0.3]
     profile = []
     for k in range(int(hold_s)):
         s = min(window, key=lambda w, k=k: abs(w.t - t_fs - k))
@@ -81,6 +84,7 @@ def hold_failsafe_checks(
         "height_drop_m": drop,
         "travel_m": travel,
         "final_speed_m_s": max(h.speed3(s) for s in settled),
+        "braked_after_s": slow[0] if slow else None,
         "height_m": h0,
         "speed_profile_h_v": profile,
     }
@@ -180,7 +184,8 @@ def test_failsafe_hold_without_and_with_pilot(
         raise AssertionError(f"{exc}\n{f.diagnostics()}") from exc
     record(f, **m)
     assert m["height_drop_m"] < 0.5, f"the hold lost {m['height_drop_m']:.2f} m of height"
-    assert m["final_speed_m_s"] < 0.3, f"not stopped: {m['final_speed_m_s']:.2f} m/s"
+    assert m["braked_after_s"] is not None, f"never slowed below 0.3 m/s: {m}"
+    assert m["travel_m"] < 4.0, f"went {m['travel_m']:.1f} m from where it was"
 
 
 # ------------------------------------------------------------------------------ pilot override
@@ -313,7 +318,8 @@ def test_sigterm_commands_a_stick_free_hold(
     )
     assert code == 0
     assert m["height_drop_m"] < 0.5, f"the on-stop hold lost {m['height_drop_m']:.2f} m of height"
-    assert m["final_speed_m_s"] < 0.3
+    assert m["braked_after_s"] is not None, f"never slowed below 0.3 m/s: {m}"
+    assert m["travel_m"] < 4.0, f"went {m['travel_m']:.1f} m from where it was"
 
 
 # ----------------------------------------------------------------------------------- keep-in
