@@ -236,8 +236,13 @@ def test_pilot_override_is_final(
     # The pilot centres the sticks, then switches (ALT_HOLD flies the throttle stick).
     f.ground.set_sticks(STICKS_CENTRED)
     time.sleep(0.3)
+    t_switch = time.monotonic()
     f.ground.set_mode("ALT_HOLD")
-    t_pilot = f.ground.wait_mode(("ALT_HOLD",), 5.0)
+    try:
+        t_pilot = f.ground.wait_mode(("ALT_HOLD",), 5.0)
+    except TimeoutError:
+        # The heartbeat (1 Hz) never showed the pilot's mode: it was taken back at once.
+        t_pilot = t_switch
     time.sleep(8.0)
     after = f.ground.rec.modes_after(t_pilot)
     record(f, modes_after_pilot=after)
