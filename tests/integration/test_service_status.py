@@ -110,7 +110,9 @@ async def test_status_over_zenoh_reads_the_daemons_telemetry(tmp_path: Path) -> 
     tracks = {"publish": {"vehicle_id": "uav9", "telemetry_rate_hz": 5.0}}
     # The operator's copy of the mission: the daemon's Zenoh and publish sections.
     mission = tmp_path / "mission.yaml"
+    # (A goal 1 m up is valid only with the floor paper_exp1 gives the daemon's copy.)
     mission.write_text(yaml.safe_dump({"goals": [{"pos_ned_m": [0, 0, -1]}],
+                                       "vehicle": {"min_height_m": 0.5},
                                        "obstacles_from": "both", "zenoh": zenoh,
                                        "tracks": tracks}))  # fmt: skip
     seen: list[dict[str, Any]] = []
