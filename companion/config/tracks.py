@@ -8,6 +8,8 @@ Example (every key optional; these are the defaults unless marked)::
       connect_endpoints: []      # e.g. ["tcp/192.168.1.10:7447"]
       multicast_scouting: true   # discover peers on the LAN; turn off with explicit endpoints
       config_file: null          # full Zenoh JSON5 config (TLS, auth, ACL); keys set above win
+      max_message_bytes: 65536   # Zenoh's reassembly limit (its default is 1 GiB); always applied
+      shared_memory: false       # Zenoh shared memory would bypass that limit on one host
     tracks:
       key_prefix: blf            # keys: <prefix>/@v1/obstacles/<source>/<id>
       local_origin: home         # local_ned tracks must name this origin
@@ -19,8 +21,16 @@ Example (every key optional; these are the defaults unless marked)::
       covariance_sigmas: 3.0
       required_sources: []       # e.g. [radar1]: the daemon treats silence as stale input
       source_timeout_s: 1.0
-      max_payload_bytes: 4096
+      max_payload_bytes: 4096    # also enforced inside Zenoh (a low-pass filter on our keys)
       max_pending: 4096          # bounded hand-over Zenoh thread -> asyncio (distinct keys)
+      max_pending_bytes: 1048576 # ... and its bytes
+      allowed_sources: []        # obstacle sources accepted (empty: any), e.g. [radar1, sim]
+      allowed_vehicles: []       # vehicle ids whose state tracks are accepted (empty: any)
+      max_tracks_per_source: 32  # a source beyond it displaces only its own farthest track
+      max_radius_m: 100.0        # plausibility, after covariance inflation
+      max_speed_m_s: 100.0       # plausibility of a reported velocity
+      max_sources: 256           # last-heard sources remembered (required ones always)
+      source_forget_s: 60.0      # a source silent this long is forgotten
       log_interval_s: 5.0        # rate limit of bad-payload warnings, per reason
       publish:
         vehicle_id: uav1
@@ -33,12 +43,12 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, FilePath
+from pydantic import Field, FilePath, model_validator
 
 from companion.config import Strict
 from companion.geodesy import GeoOrigin
 from companion.tracks.keys import PREFIX_PATTERN, KeySpace
-from companion.tracks.schema import ID_PATTERN, MAX_RADIUS_M
+from companion.tracks.schema import ID_PATTERN, MAX_RADIUS_M, MAX_SPEED_M_S
 from companion.tracks.table import TableParams
 
 __all__ = ["GeoOriginConfig", "PublishConfig", "TracksConfig", "ZenohConfig"]
@@ -60,6 +70,12 @@ class ZenohConfig(Strict):
         multicast_scouting: Discover peers/routers by UDP multicast.
         config_file: A full Zenoh JSON5 config (TLS, authentication, access control, as Zenoh
             documents them). Fields of this section that are set explicitly override it.
+        max_message_bytes: Largest message Zenoh reassembles
+            (``transport/link/rx/max_message_size``; Zenoh's default is 1 GiB): bigger ones are
+            dropped by Zenoh before anything is handed to us. Always applied.
+        shared_memory: Zenoh's shared-memory transport (``transport/shared_memory/enabled``).
+            Off by default and always applied: on one host it carries large payloads around
+            the message-size limit, and tracks are small.
     """
 
     mode: Literal["peer", "client", "router"] = "peer"
@@ -67,6 +83,8 @@ class ZenohConfig(Strict):
     connect_endpoints: tuple[Endpoint, ...] = ()
     multicast_scouting: bool = True
     config_file: FilePath | None = None
+    max_message_bytes: int = Field(default=65_536, ge=4096, le=2**30)
+    shared_memory: bool = False
 
     def overrides(self) -> dict[str, object]:
         """Zenoh config keys (``a/b/c`` paths) to apply on top of ``config_file``.
@@ -87,6 +105,10 @@ class ZenohConfig(Strict):
             out["connect/endpoints"] = list(self.connect_endpoints)
         if base or "multicast_scouting" in explicit:
             out["scouting/multicast/enabled"] = self.multicast_scouting
+        # Resource limits, whatever the file says: measured, a 1 GiB reassembly limit and
+        # shared memory let one peer make us buffer payloads of any size.
+        out["transport/link/rx/max_message_size"] = self.max_message_bytes
+        out["transport/shared_memory/enabled"] = self.shared_memory
         return out
 
 
@@ -135,8 +157,25 @@ class TracksConfig(Strict):
     source_timeout_s: float = Field(default=1.0, gt=0, le=60)
     max_payload_bytes: int = Field(default=4096, ge=256, le=1_048_576)
     max_pending: int = Field(default=4096, ge=1, le=1_000_000)
+    max_pending_bytes: int = Field(default=1_048_576, ge=4096, le=1 << 30)
     log_interval_s: float = Field(default=5.0, ge=0, le=3600)
+    allowed_sources: tuple[Ident, ...] = ()
+    allowed_vehicles: tuple[Ident, ...] = ()
+    max_tracks_per_source: int = Field(default=32, ge=1, le=10_000)
+    max_radius_m: float = Field(default=100.0, gt=0, le=MAX_RADIUS_M)
+    max_speed_m_s: float = Field(default=100.0, gt=0, le=MAX_SPEED_M_S)
+    max_sources: int = Field(default=256, ge=1, le=100_000)
+    source_forget_s: float = Field(default=60.0, gt=0, le=86_400)
     publish: PublishConfig = PublishConfig()
+
+    @model_validator(mode="after")
+    def _required_are_allowed(self) -> TracksConfig:
+        refused = sorted(set(self.required_sources) - set(self.allowed_sources))
+        if self.allowed_sources and refused:
+            raise ValueError(
+                f"required_sources {refused} are not in allowed_sources: they could never deliver"
+            )
+        return self
 
     def table_params(self) -> TableParams:
         """The pure table's parameters."""
@@ -150,6 +189,14 @@ class TracksConfig(Strict):
             min_velocity_dt_s=self.min_velocity_dt_s,
             max_estimated_speed_m_s=self.max_estimated_speed_m_s,
             max_payload_bytes=self.max_payload_bytes,
+            allowed_sources=frozenset(self.allowed_sources),
+            allowed_vehicles=frozenset(self.allowed_vehicles),
+            required_sources=frozenset(self.required_sources),
+            max_tracks_per_source=self.max_tracks_per_source,
+            max_radius_m=self.max_radius_m,
+            max_speed_m_s=self.max_speed_m_s,
+            max_sources=self.max_sources,
+            source_forget_s=self.source_forget_s,
         )
 
     def key_space(self) -> KeySpace:

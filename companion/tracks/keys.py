@@ -85,6 +85,11 @@ class KeySpace:
         """Every obstacle of every source."""
         return f"{self.root}/obstacles/**"
 
+    def obstacles_of(self, source: str) -> str:
+        """Every obstacle of one source."""
+        _check_chunk(source)
+        return f"{self.root}/obstacles/{source}/*"
+
     def vehicle_state(self, vehicle_id: str) -> str:
         """Key of a vehicle's own state track."""
         _check_chunk(vehicle_id)

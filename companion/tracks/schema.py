@@ -152,6 +152,12 @@ class Reject(StrEnum):
     # Transport-level (key expression vs payload).
     BAD_KEY = "bad_key"
     KEY_MISMATCH = "key_mismatch"
+    # Table-level: who may publish.
+    SOURCE_NOT_ALLOWED = "source_not_allowed"
+    VEHICLE_NOT_ALLOWED = "vehicle_not_allowed"
+    # Table-level: plausibility (values the schema allows but this deployment does not expect).
+    IMPLAUSIBLE_RADIUS = "implausible_radius"
+    IMPLAUSIBLE_SPEED = "implausible_speed"
     # Table-level.
     ORIGIN_MISMATCH = "origin_mismatch"
     NO_GEO_ORIGIN = "no_geo_origin"
@@ -159,3 +165,4 @@ class Reject(StrEnum):
     STALE = "stale"
     OUT_OF_ORDER = "out_of_order"
     TABLE_FULL = "table_full"
+    SOURCE_QUOTA = "source_quota"

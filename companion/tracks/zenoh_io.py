@@ -62,8 +62,16 @@ _log = logging.getLogger(__name__)
 TelemetryValue = float | int | str | bool | None
 
 
-def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
+def build_zenoh_config(
+    cfg: ZenohConfig, size_limits: Mapping[str, int] | None = None
+) -> zenoh.Config:
     """Translate our config section into a `zenoh.Config`.
+
+    Args:
+        cfg: The ``zenoh:`` section.
+        size_limits: Largest payload accepted per key expression: Zenoh itself drops bigger
+            ones on arrival (a ``low_pass_filter``, added to any the config file has), so they
+            are never copied into Python.
 
     Raises:
         ConfigError: Zenoh rejects the config file or one of our values.
@@ -75,7 +83,21 @@ def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
             conf = zenoh.Config.from_file(cfg.config_file)
     except Exception as exc:  # zenoh raises ZError (not exported for typing) on a bad file
         raise ConfigError(str(cfg.config_file), [("zenoh.config_file", str(exc))]) from exc
-    for key, value in cfg.overrides().items():
+    overrides = cfg.overrides()
+    if size_limits:
+        filters = json.loads(conf.get_json("low_pass_filter") or "null") or []
+        filters += [
+            {
+                "id": f"blf-size-{i}",
+                "flows": ["ingress"],
+                "messages": ["put"],
+                "key_exprs": [key_expr],
+                "size_limit": limit,
+            }
+            for i, (key_expr, limit) in enumerate(sorted(size_limits.items()))
+        ]
+        overrides["low_pass_filter"] = filters
+    for key, value in overrides.items():
         try:
             conf.insert_json5(key, json.dumps(value))
         except Exception as exc:
@@ -83,14 +105,14 @@ def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     return conf
 
 
-def open_session(cfg: ZenohConfig) -> zenoh.Session:
-    """Open a Zenoh session as configured.
+def open_session(cfg: ZenohConfig, size_limits: Mapping[str, int] | None = None) -> zenoh.Session:
+    """Open a Zenoh session as configured (``size_limits``: see `build_zenoh_config`).
 
     Raises:
         ConfigError: the configuration is invalid.
         LinkError: Zenoh could not open the session (e.g. a listen port is taken).
     """
-    conf = build_zenoh_config(cfg)
+    conf = build_zenoh_config(cfg, size_limits)
     try:
         return zenoh.open(conf)
     except Exception as exc:
@@ -111,6 +133,7 @@ class TrackSubscriber:
         loop: The asyncio loop that owns ``table``.
         max_pending: Bound on distinct keys waiting for the loop; beyond it new keys are dropped
             and counted (``overflow``), while known keys keep being overwritten (newest wins).
+        max_pending_bytes: Bound on the payload bytes waiting for the loop (``overflow`` too).
         batch: Payloads taken from the hand-over map per lock acquisition.
         budget_s: Time one drain callback may spend ingesting before it yields to the loop
             (then it reschedules itself), so a flood of tracks delays the control tick by at
@@ -118,6 +141,9 @@ class TrackSubscriber:
         log_interval_s: Rate limit of bad-payload warnings, per rejection reason.
         mono_clock: Receiver monotonic clock, seconds (the table's time base).
         utc_clock_ns: Receiver UTC clock, ns (only for the future/stale checks).
+        key_exprs: The obstacle subscriptions (default ``keys.obstacles_wildcard()``); e.g.
+            one per allowed source, so Zenoh drops every other source's samples before they
+            reach Python.
         extra_key_exprs: More subscriptions feeding the same table, e.g.
             ``keys.vehicles_state_wildcard()`` to avoid other fleet members.
         ignore_key_exprs: Concrete keys dropped unseen (counted as ``ignored``), e.g. our own
@@ -132,26 +158,30 @@ class TrackSubscriber:
         loop: asyncio.AbstractEventLoop,
         *,
         max_pending: int = 4096,
+        max_pending_bytes: int = 1 << 20,
         batch: int = 32,
         budget_s: float = 0.002,
         log_interval_s: float = 5.0,
         mono_clock: Callable[[], float] = time.monotonic,
         utc_clock_ns: Callable[[], int] = time.time_ns,
+        key_exprs: tuple[str, ...] | None = None,
         extra_key_exprs: tuple[str, ...] = (),
         ignore_key_exprs: frozenset[str] = frozenset(),
     ) -> None:
-        if max_pending < 1 or batch < 1 or not budget_s >= 0.0:
-            raise ValueError("max_pending and batch must be >= 1, budget_s >= 0")
+        if max_pending < 1 or max_pending_bytes < 1 or batch < 1 or not budget_s >= 0.0:
+            raise ValueError("max_pending, max_pending_bytes and batch must be >= 1, budget_s >= 0")
         self._session = session
         self._table = table
         self._keys = keys
         self._loop = loop
         self._max_pending = max_pending
+        self._max_pending_bytes = max_pending_bytes
         self._batch = batch
         self._budget_s = budget_s
         self._mono = mono_clock
         self._utc = utc_clock_ns
-        self._key_exprs = (keys.obstacles_wildcard(), *extra_key_exprs)
+        obstacle_keys = (keys.obstacles_wildcard(),) if key_exprs is None else key_exprs
+        self._key_exprs = (*obstacle_keys, *extra_key_exprs)
         self._ignore = ignore_key_exprs
         self._ignored = 0
         self._log = RateLimitedLogger(_log, log_interval_s, mono_clock)
@@ -160,6 +190,7 @@ class TrackSubscriber:
         # FIFO by first arrival since the last drain; a newer sample of a waiting key replaces
         # its value in place (newest wins, keeps its turn).
         self._pending: OrderedDict[str, tuple[bytes, float, int]] = OrderedDict()
+        self._pending_bytes = 0
         self._wakeup_scheduled = False
         self._received = 0
         self._overflow = 0
@@ -202,8 +233,9 @@ class TrackSubscriber:
         """Transport counters.
 
         ``received`` (samples from Zenoh), ``ingested`` (handed to the table, after newest-wins
-        coalescing), ``overflow`` (dropped: too many distinct pending keys),
-        ``callback_errors``, ``ignored`` (on ``ignore_key_exprs``), ``pending`` (waiting now).
+        coalescing), ``overflow`` (dropped: too many distinct pending keys or bytes),
+        ``callback_errors``, ``ignored`` (on ``ignore_key_exprs``), ``pending`` and
+        ``pending_bytes`` (waiting now).
         """
         with self._lock:
             return {
@@ -212,6 +244,7 @@ class TrackSubscriber:
                 "callback_errors": self._callback_errors,
                 "ignored": self._ignored,
                 "pending": len(self._pending),
+                "pending_bytes": self._pending_bytes,
                 "ingested": self._ingested,
             }
 
@@ -225,10 +258,15 @@ class TrackSubscriber:
             item = (data, self._mono(), self._utc())
             with self._lock:
                 pending = self._pending
-                if len(pending) >= self._max_pending and key not in pending:
+                waiting = pending.get(key)
+                size = len(data) - (0 if waiting is None else len(waiting[0]))
+                if (waiting is None and len(pending) >= self._max_pending) or (
+                    self._pending_bytes + size > self._max_pending_bytes
+                ):
                     self._overflow += 1
                     return
                 pending[key] = item
+                self._pending_bytes += size
                 self._received += 1
                 if self._wakeup_scheduled:
                     return
@@ -254,6 +292,7 @@ class TrackSubscriber:
                     self._wakeup_scheduled = False
                     break
                 batch = [pending.popitem(last=False) for _ in range(n)]
+                self._pending_bytes -= sum(len(item[0]) for _, item in batch)
             for key, (payload, recv_mono_s, recv_utc_ns) in batch:
                 if key in self._ignore:
                     self._ignored += 1
@@ -533,19 +572,35 @@ def open_track_layer(
         LinkError: the session cannot be opened.
     """
     keys = tracks_cfg.key_space()
-    session = open_session(zenoh_cfg)
+    # Payloads above the table's limit are dropped by Zenoh on arrival, never copied.
+    limit = tracks_cfg.max_payload_bytes
+    session = open_session(
+        zenoh_cfg,
+        {f"{keys.root}/obstacles/**": limit, f"{keys.root}/vehicles/**": limit},
+    )
     try:
         table = TrackTable(tracks_cfg.table_params(), tracks_cfg.geo_origin_value())
         pub = tracks_cfg.publish
+        # With allow lists, subscribe to exactly those keys: Zenoh then drops everyone
+        # else's samples in its routing, before Python (and the GIL) see them.
+        obstacle_keys = tuple(keys.obstacles_of(s) for s in tracks_cfg.allowed_sources) or None
+        vehicle_keys: tuple[str, ...] = ()
+        if avoid_other_vehicles:
+            allowed = [v for v in tracks_cfg.allowed_vehicles if v != pub.vehicle_id]
+            vehicle_keys = tuple(keys.vehicle_state(v) for v in allowed) or (
+                () if tracks_cfg.allowed_vehicles else (keys.vehicles_state_wildcard(),)
+            )
         subscriber = TrackSubscriber(
             session,
             table,
             keys,
             loop,
             max_pending=tracks_cfg.max_pending,
+            max_pending_bytes=tracks_cfg.max_pending_bytes,
             log_interval_s=tracks_cfg.log_interval_s,
             mono_clock=mono_clock,
-            extra_key_exprs=(keys.vehicles_state_wildcard(),) if avoid_other_vehicles else (),
+            key_exprs=obstacle_keys,
+            extra_key_exprs=vehicle_keys,
             ignore_key_exprs=frozenset({keys.vehicle_state(pub.vehicle_id)}),
         )
         own = VehicleStatePublisher(

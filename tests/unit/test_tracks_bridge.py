@@ -18,7 +18,7 @@ import pytest
 from companion.tracks.codec import encode_track
 from companion.tracks.keys import KeySpace
 from companion.tracks.schema import LocalNed, Track
-from companion.tracks.table import TrackTable
+from companion.tracks.table import TableParams, TrackTable
 from companion.tracks.zenoh_io import TrackSubscriber
 
 KEYS = KeySpace("blf")
@@ -66,6 +66,7 @@ async def test_the_newest_sample_of_a_key_wins_and_a_burst_costs_one_decode_per_
         "callback_errors": 0,
         "ignored": 0,
         "pending": 0,
+        "pending_bytes": 0,
         "ingested": 2,
     }
     obs = table.obstacles(time.monotonic())
@@ -92,7 +93,7 @@ async def test_beyond_max_pending_new_keys_are_dropped_and_counted_but_known_key
 
 @pytest.mark.asyncio
 async def test_a_large_backlog_is_ingested_in_slices_that_let_other_tasks_run() -> None:
-    table = TrackTable()
+    table = TrackTable(TableParams(max_tracks_per_source=64))  # 35 tracks of one source
     loop = asyncio.get_running_loop()
     sub = TrackSubscriber(cast(Any, None), table, KEYS, loop, batch=10, budget_s=0.0)
     deliver_from_zenoh_thread(sub, [sample(f"t{i}", float(i)) for i in range(35)])
@@ -129,3 +130,21 @@ def test_a_sample_after_the_loop_closed_is_counted_not_raised() -> None:
     loop.close()
     deliver_from_zenoh_thread(sub, [sample("a", 1.0)])
     assert sub.stats["callback_errors"] == 1
+
+
+@pytest.mark.asyncio
+async def test_the_hand_over_is_bounded_in_bytes_as_well_as_in_keys() -> None:
+    table = TrackTable(TableParams(max_tracks_per_source=64))
+    sub = TrackSubscriber(
+        cast(Any, None), table, KEYS, asyncio.get_running_loop(), max_pending_bytes=4096
+    )
+    samples = [sample(f"t{i}", float(i)) for i in range(40)]  # ~200 B each: ~8 KB in all
+    deliver_from_zenoh_thread(sub, samples)
+    stats = sub.stats
+    assert 0 < stats["pending_bytes"] <= 4096
+    assert stats["overflow"] == 40 - stats["pending"] and stats["overflow"] > 0
+    # A newer sample of a waiting key replaces it in place without counting twice.
+    deliver_from_zenoh_thread(sub, [sample("t0", 100.0, stamp_offset_ns=1)])
+    assert sub.stats["pending"] == stats["pending"]
+    await asyncio.wait_for(sub.updated.wait(), 5.0)
+    assert sub.stats["pending_bytes"] == 0 and len(table) == stats["pending"]

@@ -202,6 +202,11 @@ def test_every_payload_level_reason_has_a_case() -> None:
         Reject.STALE,
         Reject.OUT_OF_ORDER,
         Reject.TABLE_FULL,
+        Reject.SOURCE_QUOTA,
+        Reject.SOURCE_NOT_ALLOWED,
+        Reject.VEHICLE_NOT_ALLOWED,
+        Reject.IMPLAUSIBLE_RADIUS,
+        Reject.IMPLAUSIBLE_SPEED,
     }
     assert {r for _, _, r in BAD} == set(Reject) - transport_or_table
 

@@ -12,6 +12,9 @@ from companion.errors import ConfigError
 from companion.geodesy import GeoOrigin
 from companion.tracks.table import TableParams
 
+# Always in the Zenoh config we build: a 64 KiB reassembly limit, no shared memory.
+LIMITS = {"transport/link/rx/max_message_size": 65_536, "transport/shared_memory/enabled": False}
+
 
 def test_defaults_are_a_peer_needing_no_router_and_the_documented_table() -> None:
     zen = ZenohConfig()
@@ -21,6 +24,7 @@ def test_defaults_are_a_peer_needing_no_router_and_the_documented_table() -> Non
         "mode": "peer",
         "listen/endpoints": [],
         "scouting/multicast/enabled": True,
+        **LIMITS,
     }
     tracks = TracksConfig()
     assert tracks.table_params() == TableParams()
@@ -80,7 +84,7 @@ def test_with_a_zenoh_file_only_explicit_fields_override_it(tmp_path: Path) -> N
     file = tmp_path / "zenoh.json5"
     file.write_text("{ mode: 'client' }", encoding="utf-8")
     cfg = validate(ZenohConfig, {"config_file": str(file)}, "t.yaml")
-    assert cfg.overrides() == {}
+    assert cfg.overrides() == LIMITS  # the resource limits apply whatever the file says
     cfg = validate(
         ZenohConfig,
         {
@@ -93,6 +97,7 @@ def test_with_a_zenoh_file_only_explicit_fields_override_it(tmp_path: Path) -> N
     assert cfg.overrides() == {
         "connect/endpoints": ["tcp/127.0.0.1:7447"],
         "scouting/multicast/enabled": False,
+        **LIMITS,
     }
 
 
@@ -105,4 +110,34 @@ def test_without_a_file_connect_is_set_only_when_given_and_listen_always() -> No
         "listen/endpoints": [],  # explicit: no listener (not Zenoh's every-interface default)
         "connect/endpoints": ["tcp/127.0.0.1:7447"],
         "scouting/multicast/enabled": False,
+        **LIMITS,
     }
+
+
+def test_the_admission_settings_reach_the_table() -> None:
+    cfg = validate(
+        TracksConfig,
+        {
+            "allowed_sources": ["radar1", "sim"],
+            "allowed_vehicles": ["uav2"],
+            "required_sources": ["sim"],
+            "max_tracks_per_source": 8,
+            "max_radius_m": 30,
+            "max_speed_m_s": 60,
+            "max_sources": 16,
+            "source_forget_s": 5,
+        },
+        "t.yaml",
+    )
+    p = cfg.table_params()
+    assert p.allowed_sources == {"radar1", "sim"} and p.allowed_vehicles == {"uav2"}
+    assert p.required_sources == {"sim"}
+    assert (p.max_tracks_per_source, p.max_radius_m, p.max_speed_m_s) == (8, 30.0, 60.0)
+    assert (p.max_sources, p.source_forget_s) == (16, 5.0)
+
+
+def test_a_required_source_outside_the_allowed_ones_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="not in allowed_sources"):
+        validate(
+            TracksConfig, {"allowed_sources": ["radar1"], "required_sources": ["sim"]}, "t.yaml"
+        )
