@@ -29,7 +29,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -144,6 +144,10 @@ class TrackSubscriber:
         key_exprs: The obstacle subscriptions (default ``keys.obstacles_wildcard()``); e.g.
             one per allowed source, so Zenoh drops every other source's samples before they
             reach Python.
+        priority_key_exprs: Subscriptions with a hand-over lane of their own, drained first
+            (the daemon's required sources and allowed vehicles, e.g.
+            ``keys.obstacles_of("sim")``): a flood on the other keys can fill its own lane
+            but never crowd these out. Samples they match are skipped on the other lane.
         extra_key_exprs: More subscriptions feeding the same table, e.g.
             ``keys.vehicles_state_wildcard()`` to avoid other fleet members.
         ignore_key_exprs: Concrete keys dropped unseen (counted as ``ignored``), e.g. our own
@@ -165,6 +169,7 @@ class TrackSubscriber:
         mono_clock: Callable[[], float] = time.monotonic,
         utc_clock_ns: Callable[[], int] = time.time_ns,
         key_exprs: tuple[str, ...] | None = None,
+        priority_key_exprs: tuple[str, ...] = (),
         extra_key_exprs: tuple[str, ...] = (),
         ignore_key_exprs: frozenset[str] = frozenset(),
     ) -> None:
@@ -182,15 +187,19 @@ class TrackSubscriber:
         self._utc = utc_clock_ns
         obstacle_keys = (keys.obstacles_wildcard(),) if key_exprs is None else key_exprs
         self._key_exprs = (*obstacle_keys, *extra_key_exprs)
+        self._priority_key_exprs = priority_key_exprs
+        # Concrete keys a priority subscription matches start with these (a trailing `*`
+        # chunk, or the whole key): the other lane skips them with one C-level startswith.
+        self._priority_prefixes = tuple(k.removesuffix("*") for k in priority_key_exprs)
         self._ignore = ignore_key_exprs
         self._ignored = 0
         self._log = RateLimitedLogger(_log, log_interval_s, mono_clock)
         # Shared with the Zenoh threads, guarded by _lock.
         self._lock = threading.Lock()
-        # FIFO by first arrival since the last drain; a newer sample of a waiting key replaces
-        # its value in place (newest wins, keeps its turn).
-        self._pending: OrderedDict[str, tuple[bytes, float, int]] = OrderedDict()
-        self._pending_bytes = 0
+        # Two lanes (priority, then the rest), each FIFO by first arrival since the last
+        # drain; a newer sample of a waiting key replaces its value in place (newest wins,
+        # keeps its turn). Each lane has the bounds in keys and bytes.
+        self._lanes = (_Lane(), _Lane())
         self._wakeup_scheduled = False
         self._received = 0
         self._overflow = 0
@@ -207,8 +216,11 @@ class TrackSubscriber:
         """Declare the subscription(s)."""
         if self._subscribers:
             return
+        declare = self._session.declare_subscriber
+        for key_expr in self._priority_key_exprs:
+            self._subscribers.append(declare(key_expr, self._on_priority_sample))
         for key_expr in self._key_exprs:
-            self._subscribers.append(self._session.declare_subscriber(key_expr, self._on_sample))
+            self._subscribers.append(declare(key_expr, self._on_sample))
 
     def close(self) -> None:
         """Undeclare the subscription(s); pending payloads are discarded."""
@@ -235,39 +247,57 @@ class TrackSubscriber:
         ``received`` (samples from Zenoh), ``ingested`` (handed to the table, after newest-wins
         coalescing), ``overflow`` (dropped: too many distinct pending keys or bytes),
         ``callback_errors``, ``ignored`` (on ``ignore_key_exprs``), ``pending`` and
-        ``pending_bytes`` (waiting now).
+        ``pending_bytes`` (waiting now), and of those ``priority_received`` and
+        ``priority_overflow`` (the priority lane's share).
         """
         with self._lock:
+            priority, bulk = self._lanes
             return {
-                "received": self._received,
-                "overflow": self._overflow,
+                "received": priority.received + bulk.received,
+                "overflow": priority.overflow + bulk.overflow,
                 "callback_errors": self._callback_errors,
                 "ignored": self._ignored,
-                "pending": len(self._pending),
-                "pending_bytes": self._pending_bytes,
+                "pending": len(priority.pending) + len(bulk.pending),
+                "pending_bytes": priority.bytes + bulk.bytes,
                 "ingested": self._ingested,
+                "priority_received": priority.received,
+                "priority_overflow": priority.overflow,
             }
 
     # ------------------------------------------------------- Zenoh thread
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._hand_over(sample, self._lanes[1], self._priority_prefixes)
+
+    def _on_priority_sample(self, sample: zenoh.Sample) -> None:
+        self._hand_over(sample, self._lanes[0], ())
+
+    def _hand_over(self, sample: zenoh.Sample, lane: _Lane, skip: tuple[str, ...]) -> None:
         # Runs on a Zenoh thread: never block, never raise.
         try:
             key = str(sample.key_expr)
+            if skip and key.startswith(skip):
+                return  # the priority lane has it
+            if len(lane.pending) >= self._max_pending and key not in lane.pending:
+                # Full (read without the lock: at worst one sample more or less is refused):
+                # under a flood most samples end here, so refuse them before copying anything.
+                with self._lock:
+                    lane.overflow += 1
+                return
             data = sample.payload.to_bytes()
             item = (data, self._mono(), self._utc())
             with self._lock:
-                pending = self._pending
+                pending = lane.pending
                 waiting = pending.get(key)
                 size = len(data) - (0 if waiting is None else len(waiting[0]))
                 if (waiting is None and len(pending) >= self._max_pending) or (
-                    self._pending_bytes + size > self._max_pending_bytes
+                    lane.bytes + size > self._max_pending_bytes
                 ):
-                    self._overflow += 1
+                    lane.overflow += 1
                     return
                 pending[key] = item
-                self._pending_bytes += size
-                self._received += 1
+                lane.bytes += size
+                lane.received += 1
                 if self._wakeup_scheduled:
                     return
                 self._wakeup_scheduled = True
@@ -280,19 +310,21 @@ class TrackSubscriber:
 
     def _drain(self) -> None:
         # Invariant: while `_wakeup_scheduled` is True a drain is queued or running and will
-        # look at `_pending` again; it is cleared only after seeing `_pending` empty under the
-        # lock, so no sample is ever stranded.
+        # look at the lanes again; it is cleared only after seeing both empty under the lock,
+        # so no sample is ever stranded. The priority lane goes first, batch by batch.
         deadline = time.perf_counter() + self._budget_s
         table, keys, log = self._table, self._keys, self._log
+        priority, bulk = self._lanes
         while True:
             with self._lock:
-                pending = self._pending
+                lane = priority if priority.pending else bulk
+                pending = lane.pending
                 n = min(self._batch, len(pending))
                 if n == 0:
                     self._wakeup_scheduled = False
                     break
                 batch = [pending.popitem(last=False) for _ in range(n)]
-                self._pending_bytes -= sum(len(item[0]) for _, item in batch)
+                lane.bytes -= sum(len(item[0]) for _, item in batch)
             for key, (payload, recv_mono_s, recv_utc_ns) in batch:
                 if key in self._ignore:
                     self._ignored += 1
@@ -305,9 +337,25 @@ class TrackSubscriber:
                         str(reason), "dropped track on %s: %s (%s)", key, reason.value, detail
                     )
             if time.perf_counter() >= deadline:
-                self._loop.call_soon(self._drain)  # yield to the tick; the flag stays set
+                # Yield to the tick; the flag stays set. Waiting tracks of the priority lane
+                # are taken again at once; the rest only after a pause as long as the slice,
+                # so a flood of them gets at most half of the loop (and of the GIL).
+                if priority.pending:
+                    self._loop.call_soon(self._drain)
+                else:
+                    self._loop.call_later(self._budget_s, self._drain)
                 break
         self.updated.set()
+
+
+@dataclass(slots=True)
+class _Lane:
+    """One hand-over lane: payloads waiting for the loop, and its counters (under the lock)."""
+
+    pending: OrderedDict[str, tuple[bytes, float, int]] = field(default_factory=OrderedDict)
+    bytes: int = 0
+    received: int = 0
+    overflow: int = 0
 
 
 def _plain(value: object) -> object:
@@ -581,15 +629,23 @@ def open_track_layer(
     try:
         table = TrackTable(tracks_cfg.table_params(), tracks_cfg.geo_origin_value())
         pub = tracks_cfg.publish
-        # With allow lists, subscribe to exactly those keys: Zenoh then drops everyone
-        # else's samples in its routing, before Python (and the GIL) see them.
-        obstacle_keys = tuple(keys.obstacles_of(s) for s in tracks_cfg.allowed_sources) or None
+        # Required sources and allowed vehicles get the priority lane: a flood on other keys
+        # can never crowd them out of the hand-over. With allow lists, subscribe to exactly
+        # those keys: Zenoh then drops everyone else's samples in its routing, before Python
+        # (and the GIL) see them.
+        required = tracks_cfg.required_sources
+        priority = [keys.obstacles_of(s) for s in required]
+        obstacle_keys: tuple[str, ...] | None = None
+        if tracks_cfg.allowed_sources:
+            obstacle_keys = tuple(
+                keys.obstacles_of(s) for s in tracks_cfg.allowed_sources if s not in required
+            )
         vehicle_keys: tuple[str, ...] = ()
         if avoid_other_vehicles:
-            allowed = [v for v in tracks_cfg.allowed_vehicles if v != pub.vehicle_id]
-            vehicle_keys = tuple(keys.vehicle_state(v) for v in allowed) or (
-                () if tracks_cfg.allowed_vehicles else (keys.vehicles_state_wildcard(),)
-            )
+            others = [v for v in tracks_cfg.allowed_vehicles if v != pub.vehicle_id]
+            priority += [keys.vehicle_state(v) for v in others]
+            if not tracks_cfg.allowed_vehicles:
+                vehicle_keys = (keys.vehicles_state_wildcard(),)
         subscriber = TrackSubscriber(
             session,
             table,
@@ -600,6 +656,7 @@ def open_track_layer(
             log_interval_s=tracks_cfg.log_interval_s,
             mono_clock=mono_clock,
             key_exprs=obstacle_keys,
+            priority_key_exprs=tuple(priority),
             extra_key_exprs=vehicle_keys,
             ignore_key_exprs=frozenset({keys.vehicle_state(pub.vehicle_id)}),
         )

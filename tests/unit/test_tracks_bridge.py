@@ -68,6 +68,8 @@ async def test_the_newest_sample_of_a_key_wins_and_a_burst_costs_one_decode_per_
         "pending": 0,
         "pending_bytes": 0,
         "ingested": 2,
+        "priority_received": 0,
+        "priority_overflow": 0,
     }
     obs = table.obstacles(time.monotonic())
     assert sorted(zip(obs.ids, obs.pos_ned_m[:, 0].tolist(), strict=True)) == [
@@ -148,3 +150,32 @@ async def test_the_hand_over_is_bounded_in_bytes_as_well_as_in_keys() -> None:
     assert sub.stats["pending"] == stats["pending"]
     await asyncio.wait_for(sub.updated.wait(), 5.0)
     assert sub.stats["pending_bytes"] == 0 and len(table) == stats["pending"]
+
+
+@pytest.mark.asyncio
+async def test_a_full_bulk_lane_never_crowds_out_the_priority_lane() -> None:
+    table = TrackTable(TableParams(max_tracks_per_source=64))
+    sub = TrackSubscriber(
+        cast(Any, None),
+        table,
+        KEYS,
+        asyncio.get_running_loop(),
+        max_pending=8,
+        priority_key_exprs=(KEYS.obstacles_of("sim"),),
+    )
+    flood = [sample(f"t{i}", float(i)) for i in range(50)]  # radar1, the bulk lane: 8 fit
+    sim_track = Track("a", "sim", time.time_ns(), LocalNed("home", (1.0, 0.0, 0.0)), 1.0)
+    real = FakeSample(KEYS.obstacle("sim", "a"), FakePayload(encode_track(sim_track)))
+    deliver_from_zenoh_thread(sub, flood)
+    # Zenoh hands a sim sample to both subscriptions: the bulk one skips it.
+    on_priority = sub._on_priority_sample
+    thread = threading.Thread(
+        target=lambda: (sub._on_sample(cast(Any, real)), on_priority(cast(Any, real)))
+    )
+    thread.start()
+    thread.join()
+    stats = sub.stats
+    assert stats["overflow"] == 42 and stats["priority_received"] == 1
+    assert stats["received"] == 9
+    await asyncio.wait_for(sub.updated.wait(), 5.0)
+    assert "sim/a" in table.track_ids() and table.counters["accepted"] == 9
