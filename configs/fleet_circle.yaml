@@ -3,9 +3,10 @@
 #
 # The fleet demo ignores `vehicle.start_ned_m` and replaces the goal per vehicle: vehicle k
 # starts at angle 360k/N degrees on the circle (--fleet-radius, 4 m) around `goal.pos_ned_m` and
-# flies to the opposite point, facing its direction of travel. The obstacle below is static, so
-# the per-vehicle mocks (each on its own boot clock) agree on where it is; mock 1 publishes it
-# over Zenoh as source "sim" and the daemons avoid it and each other (their state tracks).
+# flies to the opposite point, facing its direction of travel. One world publisher
+# (sitl_mock.world) publishes the obstacle below over Zenoh as source "sim" on the clock every
+# mock's ground truth shares, and the daemons avoid it and each other (their state tracks).
+# Obstacles may move: configs/fleet_moving.yaml.
 version: 1
 name: fleet-circle
 description: N vehicles crossing a circle to the antipodal point, one static obstacle off centre

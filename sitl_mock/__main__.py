@@ -109,10 +109,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--scenario-clock",
-        choices=("boot", "at-start"),
+        choices=("boot", "at-start", "world"),
         default="boot",
-        help="obstacle script time from mock start (boot, default), or from the moment the "
-        "vehicle is first airborne within 0.5 m of the scenario's start (at-start)",
+        help="obstacle script time from mock start (boot, default), from the moment the "
+        "vehicle is first airborne within 0.5 m of the scenario's start (at-start), or from "
+        "the UTC instant --world-epoch-utc-ns shared with other processes (world)",
+    )
+    p.add_argument(
+        "--world-epoch-utc-ns",
+        type=int,
+        default=None,
+        help="with --scenario-clock world: UTC (ns since 1970) of script time 0",
     )
     p.add_argument(
         "--report", type=Path, default=None, help="write the JSON flight report here on exit"
@@ -331,8 +338,12 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         cfg = cfg.with_scenario(load_scenario(args.scenario))
     if args.scenario_clock != "boot":
         if args.scenario is None:
-            raise ValueError("--scenario-clock at-start needs --scenario (its start position)")
-        cfg = replace(cfg, scenario_clock=args.scenario_clock)
+            raise ValueError(f"--scenario-clock {args.scenario_clock} needs --scenario")
+        cfg = replace(
+            cfg, scenario_clock=args.scenario_clock, world_epoch_utc_ns=args.world_epoch_utc_ns
+        )
+    elif args.world_epoch_utc_ns is not None:
+        raise ValueError("--world-epoch-utc-ns needs --scenario-clock world")
     return cfg
 
 

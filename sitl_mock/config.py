@@ -61,7 +61,10 @@ class MockConfig:
         scenario_clock: ``boot`` (default: script time runs from mock start, shifted by
             ``scenario_t0_s``) or ``at-start`` (obstacles held at their t = 0 state until the
             vehicle is first airborne within ``scenario_start_tolerance_m`` of
-            ``scenario_start_ned_m``; see `sitl_mock.scenario_clock`).
+            ``scenario_start_ned_m``) or ``world`` (script time 0 at the UTC instant
+            ``world_epoch_utc_ns``, shared with a fleet's other mocks and its world publisher;
+            see `sitl_mock.scenario_clock`).
+        world_epoch_utc_ns: ``world`` only: UTC (ns since the epoch) of script time 0.
         scenario_start_ned_m: The scenario's start position in the air (set by
             `with_scenario`), needed by ``at-start``.
         scenario_start_tolerance_m: How close to the start position starts the clock.
@@ -103,6 +106,7 @@ class MockConfig:
     scenario_name: str | None = None
     scenario_t0_s: float = 0.0
     scenario_clock: ClockMode = "boot"
+    world_epoch_utc_ns: int | None = None
     scenario_start_ned_m: tuple[float, float, float] | None = None
     scenario_start_tolerance_m: float = 0.5
     trajectory_rate_hz: float = 10.0
@@ -126,12 +130,18 @@ class MockConfig:
             raise ValueError(
                 f"vehicle_radius_m must be finite and >= 0, got {self.vehicle_radius_m}"
             )
-        if self.scenario_clock not in ("boot", "at-start"):
+        if self.scenario_clock not in ("boot", "at-start", "world"):
             raise ValueError(
-                f"scenario_clock must be boot or at-start, got {self.scenario_clock!r}"
+                f"scenario_clock must be boot, at-start or world, got {self.scenario_clock!r}"
             )
-        if self.scenario_clock == "at-start" and self.scenario_t0_s != 0.0:
-            raise ValueError("scenario_clock at-start sets t0 itself: scenario_t0_s must be 0")
+        if self.scenario_clock != "boot" and self.scenario_t0_s != 0.0:
+            raise ValueError(
+                f"scenario_clock {self.scenario_clock} sets t0 itself: scenario_t0_s must be 0"
+            )
+        if (self.scenario_clock == "world") != (self.world_epoch_utc_ns is not None):
+            raise ValueError("scenario_clock world needs world_epoch_utc_ns (and only it does)")
+        if self.scenario_clock == "world" and self.speed_factor != 1.0:
+            raise ValueError("scenario_clock world runs in real time (speed_factor 1): it is UTC")
         if not (
             math.isfinite(self.scenario_start_tolerance_m) and self.scenario_start_tolerance_m > 0
         ):

@@ -198,6 +198,7 @@ class MockVehicle:
         self._sim_clock = SimUtcClock(
             utc_now_ns - round(self._now_s / cfg.speed_factor * 1e9), cfg.speed_factor
         )
+        self._anchor_world()
         self._physics_task = asyncio.create_task(self._physics(), name="sitl_mock.physics")
         logger.info(
             "sitl_mock %s sysid %d: udp %s:%s -> %s, tcp %s",
@@ -208,6 +209,12 @@ class MockVehicle:
             ", ".join(f"{h}:{p}" for h, p in cfg.udp_targets) or "(peers only)",
             self.tcp_port if self.tcp_port is not None else "off",
         )
+
+    def _anchor_world(self) -> None:
+        """A ``world`` scenario clock: script time 0 is the world epoch, on our sim clock."""
+        epoch_ns = self.config.world_epoch_utc_ns
+        if epoch_ns is not None:
+            self.scenario_clock.anchor(self._sim_clock.sim_s(epoch_ns))
 
     async def stop(self) -> None:
         """Stop the physics, close the sockets and write the report if a path was configured."""
@@ -285,6 +292,7 @@ class MockVehicle:
                     "speed_factor": self._sim_clock.speed_factor,
                 },
                 "system_id": self.config.system_id,
+                "world_epoch_utc_ns": self.config.world_epoch_utc_ns,
                 **({"tracks": tracks} if (tracks := self.track_stats()) is not None else {}),
             }
         )
@@ -406,6 +414,7 @@ class MockVehicle:
                 new_t0 = loop.time() - k * wall_dt
                 self._sim_clock = self._sim_clock.shifted(new_t0 - t0)
                 t0 = self._physics_t0_s = new_t0
+                self._anchor_world()  # the world did not wait for us
             try:
                 self._tick()
             except Exception:

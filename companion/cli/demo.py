@@ -18,12 +18,13 @@ daemon flies ``obstacles_from: tracks`` with ``required_sources: [sim]``.
 processes (sysids 1..N, one home, so their NED frames agree) on a circle around the scenario's
 goal, each flown by its own daemon (all in this process, one event loop) to the antipodal point.
 Every daemon publishes its state as a track (``<prefix>/@v1/vehicles/uavK/state``, with the
-vehicle's radius) and avoids the others through them, plus the scenario's obstacles published
-by mock 1. One Zenoh network on loopback: a full mesh of peers (daemon K listens on its own port
-and connects to daemons 1..K-1; mock 1 connects to all), or with ``--zenoh-router`` a router
-session in this process that every daemon and mock 1 reach as clients. The summary reports each
-vehicle's arrival and the minimum separation of every pair of vehicles, from the MOCKS'
-trajectories (10 Hz) put on one UTC time line (`min_pairwise_separation`).
+vehicle's radius) and avoids the others through them, plus the scenario's obstacles, static or
+moving, published by ONE world process on a clock every mock's ground truth shares
+(`companion.cli.fleet_world`). One Zenoh network on loopback: a peer mesh, a router session in
+this process (``--zenoh-router``), or that router with mutual TLS and access control
+(``--zenoh-tls``). The summary reports each vehicle's arrival and clearance and the minimum
+separation of every pair of vehicles, from the MOCKS' trajectories (10 Hz) put on one UTC time
+line (`min_pairwise_separation`).
 """
 
 from __future__ import annotations
@@ -434,10 +435,14 @@ def run_fleet(
     scenario_path: str | Path = FLEET_SCENARIO,
     radius_m: float = 4.0,
     router: bool = False,
+    tls: bool = False,
     timeout_s: float | None = None,
     out_dir: Path | None = None,
 ) -> FleetResult:
     """Fly ``count`` vehicles across a circle at once, avoiding each other over Zenoh.
+
+    The scenario's obstacles (static or moving) come from one world publisher on a clock that
+    every mock's ground truth shares (`companion.cli.fleet_world`).
 
     Args:
         count: Number of vehicles (2..10).
@@ -445,63 +450,73 @@ def run_fleet(
         scenario_path: Base scenario (see `fleet_scenarios`).
         radius_m: Radius of the start circle, metres.
         router: Meet through a Zenoh router session in this process instead of a peer mesh.
+        tls: The router with mutual TLS and access control (implies ``router``).
         timeout_s: Give up after this long (default: the scenario's duration + 30 s).
         out_dir: Keep the per-vehicle scenarios, reports and mock logs here.
     """
+    import time
+
+    import zenoh
+
+    from companion.cli.fleet_world import WorldProcess, fleet_network
     from companion.config.scenario import load_scenario
-    from companion.config.tracks import ZenohConfig
-    from companion.tracks.zenoh_io import open_session
+    from companion.errors import LinkError
+    from companion.tracks.keys import KeySpace
 
     if not 2 <= count <= 10:
         raise CompanionError(f"--fleet takes 2 to 10 vehicles, got {count}")
+    router = router or tls
     base = load_scenario(scenario_path)
     vehicle_radius_m = base.vehicle.radius_m
     limit = timeout_s if timeout_s is not None else base.sim.duration_s + 30.0
+    vehicle_ids = [f"uav{k + 1}" for k in range(count)]
     with tempfile.TemporaryDirectory(prefix="companion-fleet-") as tmp:
         work = out_dir or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         scenarios = fleet_scenarios(scenario_path, count, radius_m, work)
-        conf = work / "mock_zenoh.json5"
-        conf.write_text(_MOCK_ZENOH_JSON5, encoding="utf-8")
+        retry = work / "world_zenoh.json5"
+        retry.write_text(_MOCK_ZENOH_JSON5, encoding="utf-8")
         ports = [free_tcp_port() for _ in range(1 if router else count)]
-        endpoints = [f"tcp/127.0.0.1:{p}" for p in ports]
+        net = fleet_network(
+            work, ports, count, router=router, tls=tls, keys=KeySpace(), retry=retry
+        )
         hub = None
-        if router:
-            hub = open_session(
-                ZenohConfig(
-                    mode="router", listen_endpoints=tuple(endpoints), multicast_scouting=False
-                )
-            )
+        if net.router_file is not None:
+            try:
+                hub = zenoh.open(zenoh.Config.from_file(net.router_file))
+            except Exception as exc:  # zenoh.ZError
+                raise LinkError(f"cannot open the fleet's zenoh router: {exc}") from exc
+        # The world clock starts now: the obstacles move from the start (fleet scenarios use
+        # motions that do not depend on when the vehicles take off, e.g. circles or loops).
+        epoch_ns = time.time_ns()
+        world: WorldProcess | None = None
         mocks: list[MockProcess] = []
         try:
+            world = WorldProcess(
+                Path(scenario_path), epoch_ns, net.world_args, work / "world.log", max_s=limit + 60
+            )
             for k, scen in enumerate(scenarios):
-                extra = ["--sysid", str(k + 1)]
-                if k == 0:  # the one publisher of the scenario's obstacles
-                    extra += ["--zenoh-config", str(conf), "--zenoh-multicast", "off"]
-                    extra += ["--zenoh-mode", "client" if router else "peer"]
-                    for ep in endpoints:
-                        extra += ["--zenoh-connect", ep]
-                report_dir = work / f"uav{k + 1}"
+                extra = ["--sysid", str(k + 1), "--scenario-clock", "world",
+                         "--world-epoch-utc-ns", str(epoch_ns)]  # fmt: skip
+                report_dir = work / vehicle_ids[k]
                 report_dir.mkdir(exist_ok=True)
                 mocks.append(
                     MockProcess(scen, autopilot, report_dir / "report.json", limit + 60.0, extra)
                 )
             daemons = []
             for k, (scen, mock) in enumerate(zip(scenarios, mocks, strict=True)):
-                zenoh_section: dict[str, Any] = (
-                    {"mode": "client", "connect_endpoints": endpoints}
-                    if router
-                    else {"listen_endpoints": [endpoints[k]], "connect_endpoints": endpoints[:k]}
-                )
-                zenoh_section["multicast_scouting"] = False
                 overrides = {
-                    "name": f"fleet-uav{k + 1}",
+                    "name": f"fleet-{vehicle_ids[k]}",
                     "obstacles_from": "tracks",
-                    "zenoh": zenoh_section,
+                    "zenoh": net.daemon_zenoh[k],
                     "tracks": {
                         "required_sources": ["sim"],
+                        # Only the fleet is listened to (and sim's and the others' keys are
+                        # all the daemon subscribes to).
+                        "allowed_sources": ["sim"],
+                        "allowed_vehicles": vehicle_ids,
                         "publish": {
-                            "vehicle_id": f"uav{k + 1}",
+                            "vehicle_id": vehicle_ids[k],
                             "radius_m": max(vehicle_radius_m, 0.05),
                             "state_rate_hz": 20.0,
                         },
@@ -511,29 +526,34 @@ def run_fleet(
             daemon_reports = asyncio.run(fly_fleet(daemons, limit))
         finally:
             reports = [m.stop() for m in mocks]
+            world_stats = world.stop() if world is not None else None
             if hub is not None:
                 hub.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
     vehicles: list[dict[str, Any]] = []
     for k, (report, d_report) in enumerate(zip(reports, daemon_reports, strict=True)):
-        entry = {"vehicle_id": f"uav{k + 1}", "system_id": k + 1} | summarize(report, d_report)
-        # Tracks in the daemon's table at the end: the obstacle and the other vehicles.
+        entry = {"vehicle_id": vehicle_ids[k], "system_id": k + 1} | summarize(report, d_report)
+        # Tracks in the daemon's table at the end: the obstacles and the other vehicles.
         entry["tracks_live"] = d_report.tracks["live"] if d_report.tracks else None
         vehicles.append(entry)
     pairs = min_pairwise_separation(reports)
     for p in pairs:
         p["vehicles"] = [vehicles[i]["vehicle_id"] for i in p["pair"]]
     seps = [p["min_separation_m"] for p in pairs if p["min_separation_m"] is not None]
+    clearances = [v["min_clearance_m"] for v in vehicles if v["min_clearance_m"] is not None]
     summary = {
         "fleet": count,
         "autopilot": autopilot,
         "scenario": base.name,
-        "zenoh": "router" if router else "peer-mesh",
+        "zenoh": net.kind,
+        "world_epoch_utc_ns": epoch_ns,
+        "world_tracks": world_stats,
         "circle_radius_m": radius_m,
         "vehicle_radius_m": vehicle_radius_m,
         "sum_of_radii_m": 2 * vehicle_radius_m,
         "all_reached": all(v["reached"] for v in vehicles),
         "collisions": sum(v["collisions"] for v in vehicles),
         "min_separation_m": min(seps) if seps else None,
+        "min_clearance_m": min(clearances) if clearances else None,
         "pairs": pairs,
         "vehicles": vehicles,
     }
@@ -609,7 +629,11 @@ def _print_fleet(summary: Mapping[str, Any]) -> None:
     for p in summary["pairs"]:
         a, b = p["vehicles"]
         print(f"separation {a}-{b}: {p['min_separation_m']} m at t={p['t_s']} s")
-    print(f"sum of radii {summary['sum_of_radii_m']} m; minimum {summary['min_separation_m']} m")
+    print(
+        f"minimum separation {summary['min_separation_m']} m (sum of radii "
+        f"{summary['sum_of_radii_m']} m); minimum clearance to the obstacles "
+        f"{summary['min_clearance_m']} m; zone entries {summary['collisions']}"
+    )
 
 
 def _fleet_handler(args: argparse.Namespace) -> int:
@@ -619,6 +643,7 @@ def _fleet_handler(args: argparse.Namespace) -> int:
         scenario_path=args.scenario or FLEET_SCENARIO,
         radius_m=args.fleet_radius,
         router=args.zenoh_router,
+        tls=args.zenoh_tls,
         timeout_s=args.timeout,
         out_dir=Path(args.out) if args.out else None,
     )
@@ -636,8 +661,8 @@ def handler(args: argparse.Namespace) -> int:
     """Run the demo; exit 0 if the mock saw the goal reached without collision, else 1."""
     if args.fleet is not None:
         return _fleet_handler(args)
-    if args.zenoh_router:
-        raise CompanionError("--zenoh-router is for --fleet")
+    if args.zenoh_router or args.zenoh_tls:
+        raise CompanionError("--zenoh-router and --zenoh-tls are for --fleet")
     progress = None if args.json else _Progress()
     try:
         result = run_demo(
@@ -695,6 +720,11 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--zenoh-router", action="store_true",
         help="fleet: meet through a Zenoh router session instead of a peer mesh",
+    )  # fmt: skip
+    p.add_argument(
+        "--zenoh-tls", action="store_true",
+        help="fleet: through a router with mutual TLS and access control (certificates made "
+        "for the run; needs the cryptography package)",
     )  # fmt: skip
     p.set_defaults(handler=handler)
 

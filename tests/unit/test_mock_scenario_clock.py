@@ -57,7 +57,7 @@ def test_bad_clock_settings_are_refused() -> None:
         ScenarioClock("at-start")
     with pytest.raises(ValueError, match="scenario_t0_s must be 0"):
         ScenarioClock("at-start", t0_s=1.0, start_pos_ned_m=START)
-    with pytest.raises(ValueError, match="boot or at-start"):
+    with pytest.raises(ValueError, match="boot, at-start or world"):
         ScenarioClock("later")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="scenario_t0_s must be 0"):
         MockConfig(scenario_clock="at-start", scenario_t0_s=2.0)
