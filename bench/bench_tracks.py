@@ -127,7 +127,7 @@ def micro() -> list[tuple[str, float]]:
         ),
         ("encode JSON, full track", _us(lambda: encode_track(full), 20000)),
     ]
-    table = TrackTable(TableParams(max_tracks=2000))
+    table = TrackTable(TableParams(max_tracks=2000, max_tracks_per_source=2000))
     key = KEYS.obstacle("radar1", "intruder-7")
     counter = iter(range(10**9))
 
@@ -145,7 +145,7 @@ def micro() -> list[tuple[str, float]]:
         table.ingest(t, 0.0, now_ns)
 
     rows.append(("table.ingest (decoded track, update)", _us(ingest, 20000)))
-    table2 = TrackTable(TableParams(max_tracks=2000))
+    table2 = TrackTable(TableParams(max_tracks=2000, max_tracks_per_source=2000))
     payloads = [
         encode_track(
             Track(
@@ -189,7 +189,7 @@ def micro() -> list[tuple[str, float]]:
     )  # type: ignore[arg-type]
     loop.close()
     for n in (64, 1000):
-        t = TrackTable(TableParams(max_tracks=n))
+        t = TrackTable(TableParams(max_tracks=n, max_tracks_per_source=n))
         for i in range(n):
             t.ingest(
                 Track(
@@ -273,7 +273,10 @@ async def end_to_end(n_ids: int, rate_hz: float, duration_s: float) -> Result:
     session = open_session(
         ZenohConfig(listen_endpoints=(f"tcp/127.0.0.1:{port}",), multicast_scouting=False)
     )
-    table = TrackTable(TableParams(max_tracks=n_ids, max_latency_s=5.0))
+    # One source with every id: no per-source quota in the way of what is measured here.
+    table = TrackTable(
+        TableParams(max_tracks=n_ids, max_tracks_per_source=n_ids, max_latency_s=5.0)
+    )
     loop = asyncio.get_running_loop()
     sub = TrackSubscriber(
         session, table, KEYS, loop, max_pending=max(4096, 2 * n_ids), log_interval_s=60.0

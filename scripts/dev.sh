@@ -2,6 +2,7 @@
 # One entry point for the README's two commands and for CI:
 #   bash scripts/dev.sh demo [ARGS]   set up .venv, run the main job
 #   bash scripts/dev.sh test [ARGS]   set up .venv, run ruff, mypy and the test suite
+#   bash scripts/dev.sh fleet [ARGS]  set up .venv, fly the fleet demo (README, "A fleet")
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -31,6 +32,10 @@ case "$cmd" in
     # fly the paper's Section 4.1 scenario; the mock's ground-truth report is printed and the
     # flight log, report and the paper's four figures are written to out/demo/.
     exec .venv/bin/companion demo configs/paper_sec41.yaml --out out/demo "$@" ;;
+  fleet)
+    # A fleet of five crossing a circle through two moving obstacles, over a Zenoh router with
+    # mutual TLS and access control (certificates made for the run); reports in out/fleet/.
+    exec .venv/bin/companion demo configs/fleet_moving.yaml --fleet 5 --zenoh-tls --out out/fleet "$@" ;;
   test)
     .venv/bin/ruff check .
     .venv/bin/mypy
@@ -42,5 +47,5 @@ case "$cmd" in
     if [ "$rc" -eq 5 ]; then echo "dev.sh: pytest collected no tests" >&2; exit 1; fi
     exit "$rc" ;;
   *)
-    echo "usage: bash scripts/dev.sh demo|test [ARGS]" >&2; exit 2 ;;
+    echo "usage: bash scripts/dev.sh demo|fleet|test [ARGS]" >&2; exit 2 ;;
 esac
