@@ -20,8 +20,8 @@ goal, each flown by its own daemon (all in this process, one event loop) to the 
 Every daemon publishes its state as a track (``<prefix>/@v1/vehicles/uavK/state``, with the
 vehicle's radius) and avoids the others through them, plus the scenario's obstacles, static or
 moving, published by ONE world process on a clock every mock's ground truth shares
-(`companion.cli.fleet_world`). One Zenoh network on loopback: a peer mesh, a router session in
-this process (``--zenoh-router``), or that router with mutual TLS and access control
+(`companion.cli.fleet_world`). One Zenoh network on loopback: a peer mesh, a router in a
+process of its own (``--zenoh-router``), or that router with mutual TLS and access control
 (``--zenoh-tls``). The summary reports each vehicle's arrival and clearance and the minimum
 separation of every pair of vehicles, from the MOCKS' trajectories (10 Hz) put on one UTC time
 line (`min_pairwise_separation`).
@@ -449,18 +449,15 @@ def run_fleet(
         autopilot: ``px4`` or ``ardupilot`` (every vehicle).
         scenario_path: Base scenario (see `fleet_scenarios`).
         radius_m: Radius of the start circle, metres.
-        router: Meet through a Zenoh router session in this process instead of a peer mesh.
+        router: Meet through a Zenoh router (its own process) instead of a peer mesh.
         tls: The router with mutual TLS and access control (implies ``router``).
         timeout_s: Give up after this long (default: the scenario's duration + 30 s).
         out_dir: Keep the per-vehicle scenarios, reports and mock logs here.
     """
     import time
 
-    import zenoh
-
-    from companion.cli.fleet_world import WorldProcess, fleet_network
+    from companion.cli.fleet_world import RouterProcess, WorldProcess, fleet_network
     from companion.config.scenario import load_scenario
-    from companion.errors import LinkError
     from companion.tracks.keys import KeySpace
 
     if not 2 <= count <= 10:
@@ -482,10 +479,7 @@ def run_fleet(
         )
         hub = None
         if net.router_file is not None:
-            try:
-                hub = zenoh.open(zenoh.Config.from_file(net.router_file))
-            except Exception as exc:  # zenoh.ZError
-                raise LinkError(f"cannot open the fleet's zenoh router: {exc}") from exc
+            hub = RouterProcess(net.router_file, work / "router.log", max_s=limit + 120.0)
         # The world clock starts now: the obstacles move from the start (fleet scenarios use
         # motions that do not depend on when the vehicles take off, e.g. circles or loops).
         epoch_ns = time.time_ns()
@@ -528,7 +522,7 @@ def run_fleet(
             reports = [m.stop() for m in mocks]
             world_stats = world.stop() if world is not None else None
             if hub is not None:
-                hub.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+                hub.stop()
     vehicles: list[dict[str, Any]] = []
     for k, (report, d_report) in enumerate(zip(reports, daemon_reports, strict=True)):
         entry = {"vehicle_id": vehicle_ids[k], "system_id": k + 1} | summarize(report, d_report)

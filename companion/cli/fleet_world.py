@@ -23,11 +23,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.errors import CompanionError
+from companion.errors import CompanionError, LinkError
 from companion.tracks.acl import client_config, router_config
 from companion.tracks.keys import KeySpace
 
-__all__ = ["FleetNetwork", "WorldProcess", "fleet_network"]
+__all__ = ["FleetNetwork", "RouterProcess", "WorldProcess", "fleet_network", "main"]
 
 _LOOPBACK = "127.0.0.1"
 
@@ -130,6 +130,72 @@ def fleet_network(
     return FleetNetwork("router-mtls", sections, world, router_file)
 
 
+class RouterProcess:
+    """A Zenoh router session from a config file, in its own process (as zenohd would be).
+
+    Its own process, not a session in the daemons' process: with mutual TLS the router
+    encrypts and decrypts every message twice over, and those Rust threads would compete with
+    the daemons' control loops for the same cores.
+
+    Raises:
+        LinkError: the router did not start (e.g. its port is taken).
+    """
+
+    def __init__(self, config_file: Path, log_path: Path, *, max_s: float) -> None:
+        self._stderr = log_path.open("w+")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "companion.cli.fleet_world", "--router", str(config_file),
+             "--max-s", f"{max_s:.0f}"],
+            stdout=subprocess.PIPE, stderr=self._stderr, text=True,
+        )  # fmt: skip
+        assert self.proc.stdout is not None
+        ready, _, _ = select.select([self.proc.stdout], [], [], 20.0)
+        line = self.proc.stdout.readline() if ready else ""
+        if not line.startswith('{"ready": true'):
+            self.proc.kill()
+            self.proc.wait()
+            self._stderr.seek(0)
+            reason = self._stderr.read()[-2000:].strip() or line
+            self._stderr.close()
+            raise LinkError(f"cannot open the fleet's zenoh router: {reason!r}")
+
+    def stop(self) -> None:
+        """Stop it (SIGTERM, then SIGKILL after 10 s)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.communicate(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.communicate()
+        self._stderr.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m companion.cli.fleet_world --router FILE``: run a router until SIGTERM."""
+    import argparse
+    import threading
+
+    import zenoh
+
+    p = argparse.ArgumentParser(prog="python -m companion.cli.fleet_world")
+    p.add_argument("--router", type=Path, required=True, help="the router's Zenoh config")
+    p.add_argument("--max-s", type=float, default=3600.0, help="stop after this long anyway")
+    args = p.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = zenoh.open(zenoh.Config.from_file(args.router))
+    except Exception as exc:  # zenoh.ZError
+        print(f"fleet router: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"ready": True}), flush=True)
+    stop.wait(args.max_s)
+    session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+    return 0
+
+
 class WorldProcess:
     """`sitl_mock.world` as its own process: the fleet's one obstacle publisher.
 
@@ -190,3 +256,7 @@ class WorldProcess:
                 continue
             return stats
         return None
+
+
+if __name__ == "__main__":
+    sys.exit(main())
