@@ -130,7 +130,46 @@ def fleet_network(
     return FleetNetwork("router-mtls", sections, world, router_file)
 
 
-class RouterProcess:
+class _Helper:
+    """A helper process that prints a ``{"ready": true, ...}`` line once it is up.
+
+    Raises:
+        CompanionError: (``error`` of it) it did not start within 20 s; the message has the
+            end of its stderr.
+    """
+
+    def __init__(
+        self, argv: Sequence[str], log_path: Path, what: str, error: type[CompanionError]
+    ) -> None:
+        self._stderr = log_path.open("w+")
+        self.proc = subprocess.Popen(
+            [sys.executable, *argv], stdout=subprocess.PIPE, stderr=self._stderr, text=True
+        )
+        assert self.proc.stdout is not None
+        ready, _, _ = select.select([self.proc.stdout], [], [], 20.0)
+        line = self.proc.stdout.readline() if ready else ""
+        if not line.startswith('{"ready": true'):
+            self.proc.kill()
+            self.proc.wait()
+            self._stderr.seek(0)
+            reason = self._stderr.read()[-2000:].strip() or line
+            self._stderr.close()
+            raise error(f"{what} did not start: {reason!r}")
+
+    def _stop(self) -> str:
+        """SIGTERM (SIGKILL after 15 s); return what it printed since it was ready."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, _ = self.proc.communicate(timeout=15.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        self._stderr.close()
+        return out or ""
+
+
+class RouterProcess(_Helper):
     """A Zenoh router session from a config file, in its own process (as zenohd would be).
 
     Its own process, not a session in the daemons' process: with mutual TLS the router
@@ -142,33 +181,13 @@ class RouterProcess:
     """
 
     def __init__(self, config_file: Path, log_path: Path, *, max_s: float) -> None:
-        self._stderr = log_path.open("w+")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "companion.cli.fleet_world", "--router", str(config_file),
-             "--max-s", f"{max_s:.0f}"],
-            stdout=subprocess.PIPE, stderr=self._stderr, text=True,
-        )  # fmt: skip
-        assert self.proc.stdout is not None
-        ready, _, _ = select.select([self.proc.stdout], [], [], 20.0)
-        line = self.proc.stdout.readline() if ready else ""
-        if not line.startswith('{"ready": true'):
-            self.proc.kill()
-            self.proc.wait()
-            self._stderr.seek(0)
-            reason = self._stderr.read()[-2000:].strip() or line
-            self._stderr.close()
-            raise LinkError(f"cannot open the fleet's zenoh router: {reason!r}")
+        argv = ["-m", "companion.cli.fleet_world", "--router", str(config_file),
+                "--max-s", f"{max_s:.0f}"]  # fmt: skip
+        super().__init__(argv, log_path, "the fleet's zenoh router", LinkError)
 
     def stop(self) -> None:
-        """Stop it (SIGTERM, then SIGKILL after 10 s)."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.communicate(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.communicate()
-        self._stderr.close()
+        """Stop it."""
+        self._stop()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -196,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-class WorldProcess:
+class WorldProcess(_Helper):
     """`sitl_mock.world` as its own process: the fleet's one obstacle publisher.
 
     Args:
@@ -218,38 +237,14 @@ class WorldProcess:
         max_s: float,
         prefix: str = "blf",
     ) -> None:
-        self._stderr = log_path.open("w+")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sitl_mock.world", "--scenario", str(scenario_path),
-             "--epoch-utc-ns", str(epoch_utc_ns), "--prefix", prefix, "--duration",
-             f"{max_s:.0f}", *zenoh_args],
-            stdout=subprocess.PIPE, stderr=self._stderr, text=True,
-        )  # fmt: skip
-        assert self.proc.stdout is not None
-        ready, _, _ = select.select([self.proc.stdout], [], [], 20.0)
-        line = self.proc.stdout.readline() if ready else ""
-        if not line.startswith('{"ready": true'):
-            self.proc.kill()
-            self.proc.wait()
-            reason = self._errors() or line
-            self._stderr.close()
-            raise CompanionError(f"the world publisher did not start: {reason!r}")
-
-    def _errors(self) -> str:
-        self._stderr.seek(0)
-        return self._stderr.read()[-2000:].strip()
+        argv = ["-m", "sitl_mock.world", "--scenario", str(scenario_path), "--epoch-utc-ns",
+                str(epoch_utc_ns), "--prefix", prefix, "--duration", f"{max_s:.0f}",
+                *zenoh_args]  # fmt: skip
+        super().__init__(argv, log_path, "the world publisher", CompanionError)
 
     def stop(self) -> dict[str, Any] | None:
-        """Stop it (SIGTERM) and return its publication counters (None if it printed none)."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            out, _ = self.proc.communicate(timeout=15.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, _ = self.proc.communicate()
-        self._stderr.close()
-        for line in reversed((out or "").splitlines()):
+        """Stop it and return its publication counters (None if it printed none)."""
+        for line in reversed(self._stop().splitlines()):
             try:
                 stats: dict[str, Any] = json.loads(line)["tracks"]
             except (ValueError, KeyError, TypeError):

@@ -159,20 +159,14 @@ def router_config(
                 "size_limit": max_payload_bytes,
             }
         ],
-        "transport": {
-            "shared_memory": {"enabled": False},
-            "link": {
-                "protocols": ["tls"],
-                "rx": {"max_message_size": max_message_bytes},
-                "tls": {
-                    "root_ca_certificate": str(ca),
-                    "listen_certificate": str(cert),
-                    "listen_private_key": str(key),
-                    "enable_mtls": True,
-                    "close_link_on_expiration": True,
-                },
-            },
-        },
+        "transport": _tls_transport(
+            max_message_bytes,
+            root_ca_certificate=str(ca),
+            listen_certificate=str(cert),
+            listen_private_key=str(key),
+            enable_mtls=True,
+            close_link_on_expiration=True,
+        ),
     }
 
 
@@ -198,19 +192,25 @@ def client_config(
         "listen": {"endpoints": []},
         "connect": {"endpoints": list(connect)},
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {
-            "shared_memory": {"enabled": False},
-            "link": {
-                "protocols": ["tls"],
-                "rx": {"max_message_size": max_message_bytes},
-                "tls": {
-                    "root_ca_certificate": str(ca),
-                    "connect_certificate": str(cert),
-                    "connect_private_key": str(key),
-                    # Zenoh sends the client certificate only with mTLS enabled on this side too.
-                    "enable_mtls": True,
-                    "verify_name_on_connect": True,
-                },
-            },
+        "transport": _tls_transport(
+            max_message_bytes,
+            root_ca_certificate=str(ca),
+            connect_certificate=str(cert),
+            connect_private_key=str(key),
+            # Zenoh sends the client certificate only with mTLS enabled on this side too.
+            enable_mtls=True,
+            verify_name_on_connect=True,
+        ),
+    }
+
+
+def _tls_transport(max_message_bytes: int, **tls: str | bool) -> JsonObject:
+    """TLS only, no shared memory (it would bypass the reassembly limit), the given TLS keys."""
+    return {
+        "shared_memory": {"enabled": False},
+        "link": {
+            "protocols": ["tls"],
+            "rx": {"max_message_size": max_message_bytes},
+            "tls": dict(tls),
         },
     }
