@@ -242,7 +242,12 @@ def test_the_status_session_reaches_the_daemon_and_never_listens(tmp_path: Path)
     file = tmp_path / "daemon.json5"
     file.write_text('{mode: "client", connect: {endpoints: ["tls/127.0.0.1:7447"]}}')
     s = status_session_config(ZenohConfig(config_file=file))
-    assert s.overrides() == {"listen/endpoints": []}
+    # The file keeps everything else, but for the resource limits every session we build has.
+    assert s.overrides() == {
+        "listen/endpoints": [],
+        "transport/link/rx/max_message_size": 65_536,
+        "transport/shared_memory/enabled": False,
+    }
     own = tmp_path / "gcs.json5"
     own.write_text("{}")
     assert status_session_config(ZenohConfig(config_file=file), str(own)).config_file == own
