@@ -21,8 +21,11 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 pytestmark = pytest.mark.integration
 
 
+# Opt-in (`-m slow`): Section 4.1 is flown by default over Zenoh on both personalities
+# (test_daemon_tracks.py) and by the demo; experiment 2 on ArduPilot.
+SLOW_REPEATS = {("paper_sec41", "px4"), ("paper_sec41", "ardupilot"), ("paper_exp2", "px4")}
 FLIGHTS = [
-    (s, a)
+    pytest.param(s, a, marks=[pytest.mark.slow] if (s, a) in SLOW_REPEATS else [])
     for s in ("paper_sec41", "paper_exp1", "paper_exp2")
     for a in ("px4", "ardupilot")
     if (s, a) != ("paper_exp1", "ardupilot")  # flown through the CLI below

@@ -29,7 +29,10 @@ START_NED_M = (1500.0, 1500.0, -3.0)
 GOAL_NED_M = (1509.0, 1506.0, -3.0)
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+# The frame handling differs per autopilot only in the origin message; ArduPilot is opt-in.
+@pytest.mark.parametrize(
+    "autopilot", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)]
+)
 async def test_a_geodetic_goal_2_km_from_the_origin_is_flown_to_in_the_autopilots_frame(
     autopilot: str, tmp_path: Path
 ) -> None:

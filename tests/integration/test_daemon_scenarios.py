@@ -124,7 +124,8 @@ async def test_pose_blackout_triggers_the_failsafe_action_and_it_stays_until_ree
     assert report["goal"]["arrival_s"] is not None
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+# One personality by default: the link faults are the mock's, not the autopilot's.
+@pytest.mark.parametrize("autopilot", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
 async def test_twenty_percent_loss_and_20ms_jitter_still_reach_without_collision(
     autopilot: str,
 ) -> None:

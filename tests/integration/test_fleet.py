@@ -52,6 +52,8 @@ def assert_fleet_avoided_everything(result: FleetResult, obstacles: int) -> None
         assert v["tracks_live"] == obstacles + 2
 
 
+# Opt-in: the mutual-TLS fleet below flies the same judge through a router and moving obstacles.
+@pytest.mark.slow
 def test_three_vehicles_crossing_a_circle_through_a_peer_mesh_keep_apart() -> None:
     result = run_fleet(3, "px4", timeout_s=60.0)
     assert result.summary["zenoh"] == "peer-mesh"
