@@ -36,6 +36,10 @@ class Static:
         """See `Motion.state_at`."""
         return vec3(*self.pos_ned_m), np.zeros(3)
 
+    def state_lists(self, t_s: float) -> tuple[list[float], list[float]]:
+        """`state_at` as plain float lists (the simulator's fast path, the same bits)."""
+        return list(self.pos_ned_m), [0.0, 0.0, 0.0]
+
 
 @dataclass(frozen=True, slots=True)
 class Linear:
@@ -46,8 +50,13 @@ class Linear:
 
     def state_at(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         """See `Motion.state_at`."""
-        vel = vec3(*self.vel_ned_m_s)
-        return vec3(*self.start_ned_m) + vel * t_s, vel
+        pos, vel = self.state_lists(t_s)
+        return np.array(pos, dtype=np.float64), np.array(vel, dtype=np.float64)
+
+    def state_lists(self, t_s: float) -> tuple[list[float], list[float]]:
+        """`state_at` as plain float lists (the simulator's fast path, the same bits)."""
+        (x, y, z), (vx, vy, vz) = self.start_ned_m, self.vel_ned_m_s
+        return [x + vx * t_s, y + vy * t_s, z + vz * t_s], [vx, vy, vz]
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,14 +109,17 @@ class Circle:
 
     def state_at(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         """See `Motion.state_at`."""
+        pos, vel = self.state_lists(t_s)
+        return np.array(pos, dtype=np.float64), np.array(vel, dtype=np.float64)
+
+    def state_lists(self, t_s: float) -> tuple[list[float], list[float]]:
+        """`state_at` as plain float lists (the simulator's fast path, the same bits)."""
         omega = self.speed_m_s / self.radius_m if self.radius_m > 0 else 0.0
         ang = self.phase_rad + omega * t_s
         cx, cy, cz = self.center_ned_m
-        pos = vec3(cx + self.radius_m * math.cos(ang), cy + self.radius_m * math.sin(ang), cz)
-        vel = vec3(
-            -self.radius_m * omega * math.sin(ang), self.radius_m * omega * math.cos(ang), 0.0
-        )
-        return pos, vel
+        c, s = math.cos(ang), math.sin(ang)
+        pos = [cx + self.radius_m * c, cy + self.radius_m * s, cz]
+        return pos, [-self.radius_m * omega * s, self.radius_m * omega * c, 0.0]
 
 
 @dataclass(frozen=True, slots=True)

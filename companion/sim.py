@@ -248,9 +248,15 @@ def _obstacle_states(
     pos: list[list[float]] = []
     vel: list[list[float]] = []
     for o in scripted:
-        p, v = o.motion.state_at(t_s)
-        pos.append(p.tolist())
-        vel.append(v.tolist())
+        fast = getattr(o.motion, "state_lists", None)
+        if fast is not None:  # plain floats: no numpy arrays per obstacle and substep
+            p, v = fast(t_s)
+            pos.append(p)
+            vel.append(v)
+        else:
+            pa, va = o.motion.state_at(t_s)
+            pos.append(pa.tolist())
+            vel.append(va.tolist())
     return pos, vel
 
 
