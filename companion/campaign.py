@@ -38,6 +38,7 @@ import math
 import statistics
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -101,11 +102,13 @@ def _motion(
     crossing: np.ndarray[tuple[int], np.dtype[np.float64]],
     path_dir: np.ndarray[tuple[int], np.dtype[np.float64]],
     t_cross_s: float,
+    *,
+    max_speed_m_s: float = 0.6,
 ) -> Motion:
     c = crossing
     if kind == "static":
         return Static((float(c[0]), float(c[1]), float(c[2])))
-    speed = float(rng.uniform(0.1, 0.6))
+    speed = float(rng.uniform(0.1, max_speed_m_s))
     if kind == "line":
         d = _unit(rng)
         d = d - float(d @ path_dir) * path_dir
@@ -144,9 +147,35 @@ def _clear_at_start(
     return start_clear >= 0.5 and goal_clear >= (0.5 if kind == "static" else 0.3)
 
 
+#: Fastest obstacle of the standard family, m/s.
+STANDARD_MAX_OBSTACLE_SPEED_M_S = 0.6
+STRESS_STREAM = 2  # third word of the stress family's generator seed
+#: Fastest obstacle of the stress family: the vehicle's own speed limit.
+STRESS_MAX_OBSTACLE_SPEED_M_S = CAMPAIGN_LIMITS.max_speed_m_s
+
+
 def generate_scenario(seed: int, index: int) -> Scenario:
     """Draw scenario ``index`` of campaign ``seed`` (see the module docstring)."""
-    rng = np.random.default_rng([seed, index])
+    return _draw(np.random.default_rng([seed, index]), seed, index, STANDARD_MAX_OBSTACLE_SPEED_M_S)
+
+
+def generate_stress_scenario(seed: int, index: int) -> Scenario:
+    """Draw scenario ``index`` of the fast-obstacle stress family of campaign ``seed``.
+
+    The standard family's distribution with obstacle speeds uniform in [0.1, 3] m/s (up to the
+    vehicle's own maximum speed), from its own generator ``default_rng([seed, index, 2])``.
+    """
+    rng = np.random.default_rng([seed, index, STRESS_STREAM])
+    return _draw(rng, seed, index, STRESS_MAX_OBSTACLE_SPEED_M_S)
+
+
+def generate_stress(n: int, seed: int) -> list[Scenario]:
+    """The first ``n`` scenarios of the stress family of campaign ``seed``."""
+    return [generate_stress_scenario(seed, i) for i in range(n)]
+
+
+def _draw(rng: np.random.Generator, seed: int, index: int, max_speed_m_s: float) -> Scenario:
+    """The standard family's draw, with obstacle speeds up to ``max_speed_m_s``."""
     goal = Goal(vec3(0.0, 0.0, 0.0), float(rng.uniform(-math.pi, math.pi)))
     dist = float(rng.uniform(6.0, 12.0))
     az = float(rng.uniform(-math.pi, math.pi))
@@ -166,7 +195,8 @@ def generate_scenario(seed: int, index: int) -> Scenario:
                 start_pos + frac * dist * path_dir + lateral * float(rng.uniform(0.0, 0.5 * radius))
             )
             kind = ("static", "line", "circle")[int(rng.integers(0, 3))]
-            motion = _motion(rng, kind, crossing, path_dir, frac * dist / NOMINAL_SPEED_M_S)
+            t_cross = frac * dist / NOMINAL_SPEED_M_S
+            motion = _motion(rng, kind, crossing, path_dir, t_cross, max_speed_m_s=max_speed_m_s)
             if _clear_at_start(motion, radius, kind, start_pos, goal.pos_ned_m):
                 obstacles.append(ScriptedObstacle(f"o{i}", radius, motion))
                 break
@@ -425,3 +455,101 @@ def aggregate(outcomes: Iterable[Outcome]) -> list[Stats]:
             )
         )
     return stats
+
+
+# -- saved scenarios ----------------------------------------------------------------------------
+
+SCENARIO_FORMAT = 1
+
+
+def _motion_to_dict(motion: Motion) -> dict[str, Any]:
+    if isinstance(motion, Static):
+        return {"type": "static", "pos_ned_m": list(motion.pos_ned_m)}
+    if isinstance(motion, Linear):
+        return {
+            "type": "linear",
+            "start_ned_m": list(motion.start_ned_m),
+            "vel_ned_m_s": list(motion.vel_ned_m_s),
+        }
+    if isinstance(motion, Circle):
+        return {
+            "type": "circle",
+            "center_ned_m": list(motion.center_ned_m),
+            "radius_m": motion.radius_m,
+            "speed_m_s": motion.speed_m_s,
+            "phase_rad": motion.phase_rad,
+        }
+    raise ValueError(f"campaign scenarios have static, linear or circle motion, not {motion!r}")
+
+
+def _triple(values: Any) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
+def _motion_from_dict(d: dict[str, Any]) -> Motion:
+    kind = d["type"]
+    if kind == "static":
+        return Static(_triple(d["pos_ned_m"]))
+    if kind == "linear":
+        return Linear(_triple(d["start_ned_m"]), _triple(d["vel_ned_m_s"]))
+    if kind == "circle":
+        return Circle(
+            _triple(d["center_ned_m"]),
+            float(d["radius_m"]),
+            float(d["speed_m_s"]),
+            float(d["phase_rad"]),
+        )
+    raise ValueError(f"unknown motion type {kind!r}")
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """A JSON-ready copy of a standard or stress scenario (floats exact: JSON keeps repr).
+
+    Raises:
+        ValueError: For a keep-in scenario (its limits are regenerated from seed and index).
+    """
+    if scenario.keep_in is not None:
+        raise ValueError("keep-in scenarios are replayed from their seed and index")
+    st, goal = scenario.start, scenario.goal
+    return {
+        "format": SCENARIO_FORMAT,
+        "seed": scenario.seed,
+        "index": scenario.index,
+        "start": {
+            "pos_ned_m": st.pos_ned_m.tolist(),
+            "vel_ned_m_s": st.vel_ned_m_s.tolist(),
+            "yaw_rad": float(st.yaw_rad),
+        },
+        "goal": {"pos_ned_m": goal.pos_ned_m.tolist(), "yaw_rad": float(goal.yaw_rad)},
+        "obstacles": [
+            {"id": o.id, "radius_m": o.radius_m, "motion": _motion_to_dict(o.motion)}
+            for o in scenario.obstacles
+        ],
+    }
+
+
+def scenario_from_dict(d: dict[str, Any]) -> Scenario:
+    """The scenario `scenario_to_dict` wrote, bit for bit.
+
+    Raises:
+        ValueError: An unknown format or motion type.
+        KeyError: A missing field.
+    """
+    if d.get("format") != SCENARIO_FORMAT:
+        raise ValueError(f"unknown scenario format {d.get('format')!r}")
+    st, goal = d["start"], d["goal"]
+    return Scenario(
+        seed=int(d["seed"]),
+        index=int(d["index"]),
+        start=VehicleState(
+            np.array(_triple(st["pos_ned_m"])),
+            np.array(_triple(st["vel_ned_m_s"])),
+            float(st["yaw_rad"]),
+        ),
+        goal=Goal(np.array(_triple(goal["pos_ned_m"])), float(goal["yaw_rad"])),
+        obstacles=tuple(
+            ScriptedObstacle(str(o["id"]), float(o["radius_m"]), _motion_from_dict(o["motion"]))
+            for o in d["obstacles"]
+        ),
+    )

@@ -1,0 +1,124 @@
+"""The fast-obstacle stress family, saved scenarios, and the escape oracle."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from companion import campaign, escape
+from companion.scenario import Circle, Linear, ScriptedObstacle, Static
+from companion.sim import SimConfig, simulate
+from companion.types import Goal
+
+SEED = 2026
+
+
+def test_stress_scenarios_reach_the_vehicles_speed_and_keep_the_standard_geometry():
+    scs = campaign.generate_stress(200, SEED)
+    speeds = []
+    for sc in scs:
+        dist = float(np.linalg.norm(sc.start.pos_ned_m - sc.goal.pos_ned_m))
+        assert 6.0 <= dist <= 12.0 and not sc.start.vel_ned_m_s.any()
+        for o in sc.obstacles:
+            p0, v0 = o.motion.state_at(0.0)
+            assert np.linalg.norm(sc.start.pos_ned_m - p0) - o.radius_m >= 0.5
+            if not isinstance(o.motion, Static):
+                speeds.append(float(np.linalg.norm(v0)))
+    assert min(speeds) >= 0.1 and max(speeds) <= campaign.CAMPAIGN_LIMITS.max_speed_m_s
+    assert max(speeds) > 2.8 and sum(s > 0.6 for s in speeds) > 0.7 * len(speeds)
+    # Its own stream: not the standard scenario of the same seed and index.
+    assert scs[0].obstacles != campaign.generate_scenario(SEED, 0).obstacles
+    assert campaign.generate_stress(3, SEED)[2].obstacles == scs[2].obstacles  # whatever n
+
+
+def test_saved_scenarios_replay_bit_identically():
+    scs = [*campaign.generate_stress(4, SEED), *campaign.generate(2, SEED)]
+    kinds = {type(o.motion) for sc in scs for o in sc.obstacles}
+    assert kinds == {Static, Linear, Circle}
+    text = json.dumps([campaign.scenario_to_dict(sc) for sc in scs])
+    loaded = [campaign.scenario_from_dict(d) for d in json.loads(text)]
+    for a, b in zip(scs, loaded, strict=True):
+        assert a.obstacles == b.obstacles and a.goal.yaw_rad == b.goal.yaw_rad
+        np.testing.assert_array_equal(a.start.pos_ned_m, b.start.pos_ned_m)
+        np.testing.assert_array_equal(a.goal.pos_ned_m, b.goal.pos_ned_m)
+    for plant in ("lagged", "kinematic"):
+        for a, b in zip(scs[:3], loaded[:3], strict=True):
+            # Dataclass equality of the summaries: every float to the last bit.
+            assert campaign.run_one(a, "default", plant) == campaign.run_one(b, "default", plant)
+
+
+# -- the escape oracle ----------------------------------------------------------------------
+
+
+class _Constant:
+    """A law that holds one setpoint (to fly the oracle's manoeuvre in the simulator)."""
+
+    name = "constant"
+
+    def __init__(self, u):
+        self.u = np.asarray(u, dtype=np.float64)
+
+    def initial_memory(self, state, goal):
+        return None
+
+    def step(self, memory, state, obstacles, goal, dt_s):
+        from companion.types import ControlOutput, Diagnostics, VelocityCommand
+
+        return ControlOutput(VelocityCommand(self.u, 0.0), Diagnostics(np.nan, np.zeros(0))), None
+
+
+def _state(pos):
+    from companion.types import VehicleState
+
+    return VehicleState(np.asarray(pos, dtype=np.float64), np.zeros(3), 0.0)
+
+
+def test_sphere_directions_cover_the_sphere_evenly():
+    d = escape.sphere_directions(1000)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    # Every direction of a fine random sample is within ~5 degrees of a lattice point.
+    probe = np.random.default_rng(0).normal(size=(2000, 3))
+    probe /= np.linalg.norm(probe, axis=1)[:, None]
+    worst = float(np.degrees(np.arccos(np.max(probe @ d.T, axis=1))).max())
+    assert worst < 5.0
+
+
+def test_oracle_finds_no_escape_from_a_wall_arriving_at_the_vehicles_speed():
+    # A 5 m sphere 1 m away closing at 3 m/s. The lagged vehicle needs 0.6 s to reach 1.8 m/s
+    # and loses 1.26 m meanwhile: no escape. The kinematic one flees at 3 m/s at once and keeps
+    # its 1 m (straight back, and only the directions close enough to it).
+    wall = ScriptedObstacle("wall", 5.0, Linear((6.0, 0.0, 0.0), (-3.0, 0.0, 0.0)))
+    start = _state((0.0, 0.0, 0.0))
+    v = escape.escape_oracle(start, [wall], campaign.PLANTS["lagged"], max_speed_m_s=3.0)
+    assert not v.avoidable and v.escapes == 0 and v.best_clearance_m < 0.0
+    v = escape.escape_oracle(start, [wall], campaign.PLANTS["kinematic"], max_speed_m_s=3.0)
+    assert v.avoidable and v.best_direction is not None and v.best_direction[0] < -0.99
+    assert 0.0 < v.best_clearance_m <= 1.0 and v.escapes < v.manoeuvres / 2
+
+
+def test_oracle_escape_is_confirmed_by_the_simulator():
+    # A sphere crossing at 2.5 m/s; only some directions escape; the best one, flown by the
+    # simulator on the same plant, keeps the clearance the oracle computed.
+    obst = [
+        ScriptedObstacle("a", 1.0, Linear((3.0, -6.0, 0.0), (0.0, 2.5, 0.0))),
+        ScriptedObstacle("b", 0.8, Static((4.0, 0.5, 0.0))),
+    ]
+    for name in ("lagged", "kinematic"):
+        plant = campaign.PLANTS[name]
+        v = escape.escape_oracle(
+            _state((0.0, 0.0, 0.0)), obst, plant, max_speed_m_s=3.0, horizon_s=10.0
+        )
+        assert v.avoidable and 0 < v.escapes < v.manoeuvres and v.best_direction is not None
+        u = 3.0 * np.array(v.best_direction)
+        cfg = SimConfig(plant=plant, max_duration_s=10.0, record=False)
+        res = simulate(_Constant(u), _state((0.0, 0.0, 0.0)), Goal(np.zeros(3)), obst, cfg)
+        assert res.summary.collisions == 0
+        assert abs(res.summary.min_clearance_m - v.best_clearance_m) < 1e-9
+
+
+def test_oracle_without_obstacles_lets_every_manoeuvre_escape():
+    v = escape.escape_oracle(
+        _state((0.0, 0.0, 0.0)), [], campaign.PLANTS["lagged"], max_speed_m_s=3.0, directions=50
+    )
+    assert v.avoidable and v.escapes == v.manoeuvres == 51
