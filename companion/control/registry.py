@@ -6,11 +6,16 @@ Names:
     ``paper_exact``    the paper's cylindrical law, unlimited (once `companion.control.paper`
                        provides ``PaperLaw``)
     ``paper_limited``  the paper's law with realistic speed and rate limits
+
+Baselines for the campaign's comparison (`baseline_laws`; not offered to the daemon's config):
+    ``apf``            Khatib-style potential field with the obstacles' velocities
+    ``nmpc``           nonlinear MPC, CasADi + IPOPT (the ``bench`` extra)
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from typing import Any
 
 from companion.control.base import ControlLaw, VehicleLimits
@@ -20,6 +25,7 @@ from companion.control.safety import DefaultLaw, SafetyParams
 
 LOCAL_LAWS = ("default", "holonomic")
 PAPER_LAWS = ("paper_exact", "paper_limited")
+BASELINE_LAWS = ("apf", "nmpc")
 
 
 def _paper_module() -> Any:
@@ -36,6 +42,15 @@ def available_laws() -> tuple[str, ...]:
     return LOCAL_LAWS + (PAPER_LAWS if _paper_module() is not None else ())
 
 
+def baseline_laws() -> tuple[str, ...]:
+    """The baselines `build_law` accepts (``nmpc`` only where CasADi is importable)."""
+    return tuple(n for n in BASELINE_LAWS if n != "nmpc" or _has_casadi())
+
+
+def _has_casadi() -> bool:
+    return importlib.util.find_spec("casadi") is not None
+
+
 def build_law(
     name: str,
     limits: VehicleLimits | None = None,
@@ -48,7 +63,7 @@ def build_law(
     """Return a fresh law.
 
     Args:
-        name: One of `available_laws()`.
+        name: One of `available_laws()` or `baseline_laws()`.
         limits: Vehicle limits (defaults: `VehicleLimits()`).
         holonomic: Parameters of the holonomic law (defaults: `HolonomicParams()`).
         safety: Parameters of the safety filter (defaults: `SafetyParams()`).
@@ -66,6 +81,14 @@ def build_law(
         return HolonomicBLF(holonomic, lim, backend=backend)
     if name == "default":
         return DefaultLaw(holonomic, safety, lim, keep_in=keep_in, backend=backend)
+    if name == "apf":
+        from companion.control.apf import APFLaw
+
+        return APFLaw(None, lim)
+    if name == "nmpc":
+        from companion.control.nmpc import NMPCLaw
+
+        return NMPCLaw(None, lim)
     if name in PAPER_LAWS:
         module = _paper_module()
         if module is None:
