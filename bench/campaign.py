@@ -1,12 +1,22 @@
 """Safety campaign: collisions / reached / clearance per law and plant over seeded scenarios.
 
-``--suite standard`` (default) flies `companion.campaign.generate_scenario`; ``--suite keep_in``
-flies the keep-in family (a floor and a fence, obstacles pushing toward both) with the default
-law and the default law without its keep-in terms (``default_no_keep_in``), and reports the
-scenarios in which the vehicle went below the minimum height or outside the fence.
+``--suite standard`` (default) flies `companion.campaign.generate_scenario`; ``--suite stress``
+the fast-obstacle family (`generate_stress_scenario`, obstacles up to the vehicle's 3 m/s);
+``--suite keep_in`` flies the keep-in family (a floor and a fence, obstacles pushing toward both)
+with the default law and the default law without its keep-in terms (``default_no_keep_in``),
+and reports the scenarios in which the vehicle went below the minimum height or outside the
+fence.
 
-Usage: .venv/bin/python bench/campaign.py [--suite standard|keep_in] [--n N] [--seed S]
-                                          [--laws a,b] [--plants a,b] [--workers W] [--json]
+``--all`` is the methods comparison: the default law and the baselines (``apf``, ``nmpc``) on
+the standard and stress suites, both plants, every control step timed, every collision
+classified by the escape oracle; NMPC flies only the first ``--nmpc-n`` scenarios of each
+suite (it is ~1000x slower). It writes ``--out`` (default out/campaign): results.md,
+results.csv, runs.csv, the plots, and the collided scenarios as JSON (``--replay`` flies them
+again, bit for bit).
+
+Usage: .venv/bin/python bench/campaign.py [--suite standard|stress|keep_in] [--n N] [--seed S]
+           [--laws a,b] [--plants a,b] [--workers W] [--json] [--time] [--classify]
+           [--out DIR] [--all [--nmpc-n N]] [--replay FILE]
 """
 
 from __future__ import annotations
@@ -19,9 +29,12 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import campaign_report as report_cols
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
@@ -31,15 +44,37 @@ from companion.control.registry import available_laws
 
 GENERATORS = {
     "standard": campaign.generate_scenario,
+    "stress": campaign.generate_stress_scenario,
     "keep_in": campaign.generate_keep_in_scenario,
 }
+METHODS = ("default", "apf", "nmpc")  # --all: our default and the baselines
 
 
 def _chunk(
-    suite: str, seed: int, indices: list[int], law: str, plant: str
-) -> list[campaign.Outcome]:
+    suite: str,
+    seed: int,
+    indices: list[int],
+    law: str,
+    plant: str,
+    timed: bool = False,
+    classify: bool = False,
+) -> list[tuple[str, campaign.Outcome]]:
     generate = GENERATORS[suite]
-    return [campaign.run_one(generate(seed, i), law, plant) for i in indices]
+    clock = time.perf_counter if timed else None
+    return [
+        (suite, campaign.run_one(generate(seed, i), law, plant, clock=clock, classify=classify))
+        for i in indices
+    ]
+
+
+def _chunk_saved(
+    scenarios: list[campaign.Scenario], law: str, plant: str, timed: bool, classify: bool
+) -> list[tuple[str, campaign.Outcome]]:
+    clock = time.perf_counter if timed else None
+    return [
+        ("replay", campaign.run_one(sc, law, plant, clock=clock, classify=classify))
+        for sc in scenarios
+    ]
 
 
 def main() -> int:
@@ -53,21 +88,41 @@ def main() -> int:
     ap.add_argument("--plants", default="kinematic,lagged")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--json", action="store_true", help="machine-readable output")
+    ap.add_argument("--time", action="store_true", help="time every control step")
+    ap.add_argument("--classify", action="store_true", help="escape oracle on each collision")
+    ap.add_argument("--out", type=Path, help="write tables, runs, plots and collided scenarios")
+    ap.add_argument("--all", action="store_true", help="default + baselines, standard + stress")
+    ap.add_argument("--nmpc-n", type=int, default=50, help="scenarios per suite for nmpc")
+    ap.add_argument("--replay", type=Path, help="fly the scenarios saved in this JSON file")
     args = ap.parse_args()
+    suites = ["standard", "stress"] if args.all else [args.suite]
+    if args.all:
+        args.laws = args.laws or ",".join(METHODS)
+        args.out = args.out or Path("out/campaign")
+        args.time = args.classify = True
+    report = args.out is not None or args.time
     if args.laws is None:
         keep_in_laws = f"default,{campaign.NO_KEEP_IN}"
         args.laws = keep_in_laws if args.suite == "keep_in" else ",".join(available_laws())
     laws = [s for s in args.laws.split(",") if s]
     plants = [s for s in args.plants.split(",") if s]
     cells = [(law, plant) for law in laws for plant in plants]
-    chunk = 25
-    jobs = [
-        (law, plant, list(range(a, min(a + chunk, args.n))))
-        for law, plant in cells
-        for a in range(0, args.n, chunk)
-    ]
+    saved: list[campaign.Scenario] = []
+    if args.replay is not None:
+        saved = [campaign.scenario_from_dict(d) for d in json.loads(args.replay.read_text())]
+        suites = ["replay"]
+    jobs: list[tuple[Any, ...]] = []
+    for suite in suites:
+        for law, plant in cells:
+            n = len(saved) if saved else (min(args.n, args.nmpc_n) if law == "nmpc" else args.n)
+            chunk = 2 if law == "nmpc" else 25
+            for a in range(0, n, chunk):
+                idx = list(range(a, min(a + chunk, n)))
+                jobs.append((suite, law, plant, idx))
+    jobs.sort(key=lambda j: j[1] != "nmpc")  # the slowest first: no long tail at the end
+    total = sum(len(j[3]) for j in jobs)
     err = Console(stderr=True)
-    outcomes: list[campaign.Outcome] = []
+    runs: list[tuple[str, campaign.Outcome]] = []
     t0 = time.perf_counter()
     with (
         Progress(
@@ -80,23 +135,34 @@ def main() -> int:
         ) as bar,
         ProcessPoolExecutor(max_workers=args.workers) as pool,
     ):
-        task = bar.add_task("campaign", total=args.n * len(cells))
-        futures = [
-            pool.submit(_chunk, args.suite, args.seed, idx, law, plant) for law, plant, idx in jobs
-        ]
-        total = args.n * len(cells)
+        task = bar.add_task("campaign", total=total)
+        futures = []
+        for suite, law, plant, idx in jobs:
+            if saved:
+                subset = [saved[i] for i in idx]
+                futures.append(
+                    pool.submit(_chunk_saved, subset, law, plant, args.time, args.classify)
+                )
+            else:
+                futures.append(
+                    pool.submit(_chunk, suite, args.seed, idx, law, plant, args.time, args.classify)
+                )
         step = max(1, total // 10)
         for fut in as_completed(futures):
             res = fut.result()
-            before = len(outcomes)
-            outcomes.extend(res)
+            before = len(runs)
+            runs.extend(res)
             bar.advance(task, len(res))
-            if not err.is_terminal and not args.json and len(outcomes) // step > before // step:
+            if not err.is_terminal and not args.json and len(runs) // step > before // step:
                 # rich draws no live bar without a terminal: a plain line every 10 %.
-                print(f"{len(outcomes)}/{total} runs", file=sys.stderr, flush=True)
+                print(f"{len(runs)}/{total} runs", file=sys.stderr, flush=True)
     wall = time.perf_counter() - t0
     order = {cell: k for k, cell in enumerate(cells)}
-    outcomes.sort(key=lambda o: (order[(o.law, o.plant)], o.index))
+    suite_order = {s: k for k, s in enumerate(suites)}
+    runs.sort(key=lambda r: (suite_order[r[0]], order[(r[1].law, r[1].plant)], r[1].index))
+    if report:
+        return _report(args, suites, runs, wall, saved)
+    outcomes = [o for _, o in runs]
     stats = campaign.aggregate(outcomes)
     if args.json:
         print(
@@ -148,6 +214,58 @@ def main() -> int:
             shown = ", ".join(map(str, s.failed_indices[:20]))
             more = " ..." if len(s.failed_indices) > 20 else ""
             print(f"{s.law}/{s.plant} failed scenarios: {shown}{more}")
+    return 0
+
+
+def _report(
+    args: argparse.Namespace,
+    suites: list[str],
+    runs: list[tuple[str, campaign.Outcome]],
+    wall: float,
+    saved: list[campaign.Scenario],
+) -> int:
+    """The methods table (rich on stdout, or JSON) and, with --out, the files."""
+    rows = [
+        (suite, s)
+        for suite in suites
+        for s in campaign.method_stats([o for su, o in runs if su == suite])
+    ]
+    nmpc = any(s.law == "nmpc" for _, s in rows)
+    header = (
+        f"Campaign {', '.join(suites)}: seed {args.seed}, N = {args.n} per suite"
+        + (f" (nmpc: the first {min(args.n, args.nmpc_n)})" if nmpc and not saved else "")
+        + f", {args.workers} workers, {wall:.0f} s wall. Step compute measured in the same run"
+        " (perf_counter around each law evaluation, all workers busy)."
+    )
+    if args.json:
+        print(json.dumps({"wall_s": round(wall, 1), "header": header,
+                          "rows": [{"suite": su, **dataclasses.asdict(s)} for su, s in rows]},
+                         indent=2))  # fmt: skip
+    else:
+        table = Table(title=header)
+        for col in report_cols.COLUMNS:
+            table.add_column(col, justify="left" if col in ("suite", "law", "plant") else "right")
+        for su, s in rows:
+            table.add_row(*report_cols.row_cells(su, s))
+        Console(width=200).print(table)
+    if args.out is not None:
+        out: Path = args.out
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.md").write_text(report_cols.markdown(rows, header))
+        report_cols.write_csv(out / "results.csv", rows)
+        report_cols.write_runs_csv(out / "runs.csv", runs)
+        written = report_cols.plot(out, runs)
+        for suite in suites:
+            if suite == "keep_in":
+                continue
+            hit = sorted({o.index for su, o in runs if su == suite and o.summary.collisions})
+            if suite == "replay" or not hit:
+                continue
+            generate = GENERATORS[suite]
+            dumped = [campaign.scenario_to_dict(generate(args.seed, i)) for i in hit]
+            (out / f"collided_{suite}.json").write_text(json.dumps(dumped))
+        print(f"wrote {out}/results.md, results.csv, runs.csv, "
+              + ", ".join(p.name for p in written), file=sys.stderr)  # fmt: skip
     return 0
 
 

@@ -42,12 +42,13 @@ from typing import Any
 
 import numpy as np
 
-from companion.control.base import VehicleLimits
+from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.keepin import KeepIn, Plane
 from companion.control.registry import build_law
+from companion.escape import escape_oracle
 from companion.scenario import Circle, Linear, Motion, ScriptedObstacle, Static, obstacles_at
 from companion.sim import KinematicPlant, LaggedPlant, Plant, SimConfig, SimSummary, simulate
-from companion.types import Goal, Obstacles, VehicleState, vec3
+from companion.types import ControlOutput, FloatArray, Goal, Obstacles, VehicleState, vec3
 
 NOMINAL_SPEED_M_S = 1.5  # for timing the crossings; between the 2 m/s cruise and the slow end
 CAMPAIGN_LIMITS = VehicleLimits(
@@ -311,12 +312,31 @@ def generate(n: int, seed: int) -> list[Scenario]:
 
 @dataclass(frozen=True, slots=True)
 class Outcome:
-    """Result of one (scenario, law, plant) run."""
+    """Result of one (scenario, law, plant) run.
+
+    Attributes:
+        law: Law name.
+        plant: Plant name.
+        index: Scenario index.
+        summary: What the simulated vehicle did.
+        step_times: Compute time of each control step, s, as float32 bytes (`step_seconds`);
+            empty unless the run was timed.
+        max_obstacle_speed_m_s: The scenario's fastest obstacle at t = 0 (nan if unset).
+        avoidable: For a run that collided and was classified, whether the escape oracle
+            found an escape (`companion.escape`); None otherwise.
+    """
 
     law: str
     plant: str
     index: int
     summary: SimSummary
+    step_times: bytes = b""
+    max_obstacle_speed_m_s: float = math.nan
+    avoidable: bool | None = None
+
+    def step_seconds(self) -> FloatArray:
+        """The per-step compute times, s (empty unless timed)."""
+        return np.frombuffer(self.step_times, dtype=np.float32).astype(np.float64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -371,24 +391,91 @@ def sim_config(
     )
 
 
-def run_one(scenario: Scenario, law: str, plant: str, max_duration_s: float = 45.0) -> Outcome:
+class _Timed:
+    """Wrap a law: record the duration of each `step` on an injected clock."""
+
+    def __init__(self, inner: ControlLaw[Any], clock: Callable[[], float]) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.clock = clock
+        self.times: list[float] = []
+
+    def initial_memory(self, state: VehicleState, goal: Goal) -> Any:
+        return self.inner.initial_memory(state, goal)
+
+    def step(
+        self, memory: Any, state: VehicleState, obstacles: Obstacles, goal: Goal, dt_s: float
+    ) -> tuple[ControlOutput, Any]:
+        t0 = self.clock()
+        out = self.inner.step(memory, state, obstacles, goal, dt_s)
+        self.times.append(self.clock() - t0)
+        return out
+
+
+def max_obstacle_speed(scenario: Scenario) -> float:
+    """The speed of the scenario's fastest obstacle at t = 0, m/s (0 without obstacles)."""
+    speeds = [float(np.linalg.norm(o.motion.state_at(0.0)[1])) for o in scenario.obstacles]
+    return max(speeds, default=0.0)
+
+
+def run_one(
+    scenario: Scenario,
+    law: str,
+    plant: str,
+    max_duration_s: float = 45.0,
+    *,
+    clock: Callable[[], float] | None = None,
+    classify: bool = False,
+) -> Outcome:
     """Fly one scenario with a fresh law on one plant (picklable for process pools).
 
     The default law gets the scenario's keep-in limits; `NO_KEEP_IN` is the default law
     without them; the other laws have no filter to enforce them.
+
+    Args:
+        scenario: What to fly.
+        law: A name of `registry.available_laws`, `registry.baseline_laws` or `NO_KEEP_IN`.
+        plant: A name of `PLANTS`.
+        max_duration_s: Flight budget.
+        clock: If given (e.g. ``time.perf_counter``), each control step is timed on it.
+        classify: Run the escape oracle on a collision (`Outcome.avoidable`).
     """
     if law == NO_KEEP_IN:
-        control = build_law("default", CAMPAIGN_LIMITS)
+        control: ControlLaw[Any] = build_law("default", CAMPAIGN_LIMITS)
     else:
         control = build_law(law, CAMPAIGN_LIMITS, keep_in=scenario.keep_in)
+    timed = _Timed(control, clock) if clock is not None else None
     result = simulate(
-        control,
+        timed or control,
         scenario.start,
         scenario.goal,
         scenario.obstacles,
         sim_config(plant, max_duration_s, scenario.keep_in),
     )
-    return Outcome(law, plant, scenario.index, result.summary)
+    avoidable = None
+    if classify and result.summary.collisions > 0:
+        avoidable = is_avoidable(scenario, plant, max_duration_s)
+    return Outcome(
+        law,
+        plant,
+        scenario.index,
+        result.summary,
+        step_times=b"" if timed is None else np.array(timed.times, np.float32).tobytes(),
+        max_obstacle_speed_m_s=max_obstacle_speed(scenario),
+        avoidable=avoidable,
+    )
+
+
+def is_avoidable(scenario: Scenario, plant: str, horizon_s: float = 45.0) -> bool:
+    """The escape oracle's verdict for a scenario on a plant (`companion.escape`)."""
+    verdict = escape_oracle(
+        scenario.start,
+        scenario.obstacles,
+        PLANTS[plant],
+        max_speed_m_s=CAMPAIGN_LIMITS.max_speed_m_s,
+        horizon_s=horizon_s,
+    )
+    return verdict.avoidable
 
 
 def run(
@@ -455,6 +542,101 @@ def aggregate(outcomes: Iterable[Outcome]) -> list[Stats]:
             )
         )
     return stats
+
+
+@dataclass(frozen=True, slots=True)
+class MethodStats:
+    """One row of the methods table: a (law, plant) cell.
+
+    Attributes:
+        law: Law name.
+        plant: Plant name.
+        n: Scenarios run.
+        reached: Scenarios that met the arrival condition.
+        collided: Scenarios with a zone entered.
+        stuck: Scenarios not reached within the budget (with or without a collision).
+        avoidable: Collisions the escape oracle classified avoidable (None: not classified).
+        median_time_s: Median time to goal over reached scenarios (nan if none); likewise
+            ``p95_time_s``.
+        min_clearance_m: Smallest clearance over all scenarios.
+        p05_clearance_m: 5th percentile of the per-scenario minimum clearance.
+        step_median_s: Median compute time per control step over every step (nan if untimed);
+            likewise ``step_p99_s``.
+        step_ratio: ``step_median_s`` over the reference law's on the same plant, same run.
+    """
+
+    law: str
+    plant: str
+    n: int
+    reached: int
+    collided: int
+    stuck: int
+    avoidable: int | None
+    median_time_s: float
+    p95_time_s: float
+    min_clearance_m: float
+    p05_clearance_m: float
+    step_median_s: float
+    step_p99_s: float
+    step_ratio: float
+
+
+def _quantile(sorted_values: Sequence[float], q: float) -> float:
+    """The campaign's percentile: the element at index floor(q (n - 1)) (nan if empty)."""
+    if not sorted_values:
+        return math.nan
+    return float(sorted_values[int(q * (len(sorted_values) - 1))])
+
+
+def method_stats(outcomes: Iterable[Outcome], reference: str = "default") -> list[MethodStats]:
+    """Group outcomes by (law, plant), in first-seen order, with the compute ratio to ``reference``.
+
+    Args:
+        outcomes: From `run_one` (timed with ``clock`` for the compute columns, classified
+            with ``classify`` for ``avoidable``).
+        reference: The law whose median step time is the ratio's denominator.
+    """
+    groups: dict[tuple[str, str], list[Outcome]] = {}
+    for o in outcomes:
+        groups.setdefault((o.law, o.plant), []).append(o)
+    medians: dict[tuple[str, str], tuple[float, float]] = {}
+    for key, outs in groups.items():
+        steps = np.concatenate([o.step_seconds() for o in outs]) if outs else np.zeros(0)
+        if steps.size:
+            medians[key] = (float(np.median(steps)), float(np.quantile(steps, 0.99)))
+        else:
+            medians[key] = (math.nan, math.nan)
+    rows: list[MethodStats] = []
+    for (law, plant), outs in groups.items():
+        times = sorted(
+            o.summary.time_to_goal_s for o in outs if o.summary.time_to_goal_s is not None
+        )
+        clear = sorted(o.summary.min_clearance_m for o in outs)
+        collided = [o for o in outs if o.summary.collisions > 0]
+        classified = [o.avoidable for o in collided]
+        med, p99 = medians[(law, plant)]
+        ref = medians.get((reference, plant), (math.nan, math.nan))[0]
+        rows.append(
+            MethodStats(
+                law=law,
+                plant=plant,
+                n=len(outs),
+                reached=sum(o.summary.reached for o in outs),
+                collided=len(collided),
+                stuck=sum(not o.summary.reached for o in outs),
+                avoidable=(
+                    None if any(c is None for c in classified) else sum(bool(c) for c in classified)
+                ),
+                median_time_s=statistics.median(times) if times else math.nan,
+                p95_time_s=_quantile(times, 0.95),
+                min_clearance_m=clear[0] if clear else math.nan,
+                p05_clearance_m=_quantile(clear, 0.05),
+                step_median_s=med,
+                step_p99_s=p99,
+                step_ratio=med / ref if ref > 0.0 else math.nan,
+            )
+        )
+    return rows
 
 
 # -- saved scenarios ----------------------------------------------------------------------------
