@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.scenario import ScriptedObstacle
-from companion.sim import KinematicPlant, LaggedPlant, Plant
+from companion.sim import KinematicPlant, LaggedPlant, Plant, lag_step
 from companion.types import FloatArray, VehicleState
 
 DEFAULT_DIRECTIONS = 1000
@@ -86,14 +86,34 @@ def _lag_step(
     return pos, vel
 
 
+def _distance_profile(plant: Plant, speed: float, steps: int, step_s: float) -> FloatArray:
+    """Distance flown from hover toward a held setpoint of ``speed``, at steps 0..steps."""
+    out = np.empty(steps + 1)
+    if isinstance(plant, KinematicPlant):
+        out[:] = speed * step_s * np.arange(steps + 1)
+        return out
+    pos, vel, u = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [speed, 0.0, 0.0]
+    out[0] = 0.0
+    for k in range(1, steps + 1):
+        pos, vel = lag_step(
+            pos, vel, u, step_s, tau_s=plant.tau_s, max_accel_m_s2=plant.max_accel_m_s2
+        )
+        out[k] = pos[0]
+    return out
+
+
 def _obstacle_track(
     obstacles: tuple[ScriptedObstacle, ...] | list[ScriptedObstacle], times: FloatArray
 ) -> FloatArray:
     """Obstacle centres at ``times``, shape (len(times), m, 3)."""
     out = np.empty((times.shape[0], len(obstacles), 3))
     for i, o in enumerate(obstacles):
-        for k, t in enumerate(times.tolist()):
-            out[k, i] = o.motion.state_at(t)[0]
+        fast = getattr(o.motion, "state_lists", None)  # the same values, without arrays
+        if fast is not None:
+            out[:, i] = [fast(t)[0] for t in times.tolist()]
+        else:
+            for k, t in enumerate(times.tolist()):
+                out[k, i] = o.motion.state_at(t)[0]
     return out
 
 
@@ -132,20 +152,45 @@ def escape_oracle(
     radius = np.array([o.radius_m for o in obstacles], dtype=np.float64)
     min_clear = np.full(n, math.inf)
     alive = np.ones(n, dtype=bool)
+    from_hover = not np.asarray(start.vel_ned_m_s).any()
+    if from_hover:
+        # From hover every setpoint error keeps its direction and has the same size: one
+        # distance profile along the direction serves every manoeuvre.
+        along = _distance_profile(plant, max_speed_m_s, steps, step_s)
     chunk = 200  # steps whose positions are computed before their clearances
     k = 0
+    unit = u / max(max_speed_m_s, 1e-300)  # rows: 0 (hover), then the unit directions
+    unit_sq = np.einsum("ij,ij->i", unit, unit)
     while k <= steps:
         stop = min(k + chunk, steps + 1)
-        block = np.empty((stop - k, n, 3))
-        for j in range(k, stop):
-            if j > 0:
-                if isinstance(plant, KinematicPlant):
-                    pos = pos + u * step_s
-                else:
-                    pos, vel = _lag_step(
-                        pos, vel, u, step_s, tau=plant.tau_s, amax=plant.max_accel_m_s2
-                    )
-            block[j - k] = pos
+        if from_hover and radius.shape[0]:
+            # p = p0 + s d: |p - o|^2 = |p0 - o|^2 + 2 s d.(p0 - o) + s^2 |d|^2, the middle
+            # term one matrix product for every (step, obstacle, manoeuvre).
+            q = pos[0][None, None, :] - track[k:stop]  # (t, m, 3)
+            dots = (q.reshape(-1, 3) @ unit.T).reshape(q.shape[0], q.shape[1], n)
+            s_k = along[k:stop, None, None]
+            sq = np.einsum("tmk,tmk->tm", q, q)[:, :, None] + 2.0 * s_k * dots
+            sq += s_k * s_k * unit_sq[None, None, :]
+            clear = np.sqrt(np.maximum(sq, 0.0)) - radius[None, :, None]
+            min_clear = np.minimum(min_clear, clear.min(axis=(0, 1)))
+            alive &= min_clear >= 0.0
+            if not alive.any():
+                break
+            k = stop
+            continue
+        if from_hover:
+            block = pos[None, :, :] + along[k:stop, None, None] * unit[None, :, :]
+        else:
+            block = np.empty((stop - k, n, 3))
+            for j in range(k, stop):
+                if j > 0:
+                    if isinstance(plant, KinematicPlant):
+                        pos = pos + u * step_s
+                    else:
+                        pos, vel = _lag_step(
+                            pos, vel, u, step_s, tau=plant.tau_s, amax=plant.max_accel_m_s2
+                        )
+                block[j - k] = pos
         if radius.shape[0]:
             d = block[:, :, None, :] - track[k:stop, None, :, :]
             clear = np.sqrt(np.einsum("tnmk,tnmk->tnm", d, d)) - radius
