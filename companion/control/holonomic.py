@@ -268,6 +268,7 @@ class KernelLaw:
                 prm, kin = packed.tolist(), planes
             self._prm, self._kin = prm, kin
         yaw, goal_yaw = float(state.yaw_rad), float(goal.yaw_rad)
+        oa = self._obstacle_accel(memory, obstacles, dt_s)
         if self.backend == "compiled":
             out: Any = np.empty(kernel.N_OUT)
             h: Any = np.empty(m)
@@ -279,7 +280,7 @@ class KernelLaw:
                 code = self._fn(
                     state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m, yaw, goal_yaw,
                     obstacles.pos_ned_m.reshape(-1), obstacles.vel_ned_m_s.reshape(-1),
-                    obstacles.radius_m, kin, prm,
+                    oa, obstacles.radius_m, kin, prm,
                     memory.captured, out, h, rows,
                 )  # fmt: skip
             except TypeError:  # not float64 or not contiguous: convert (rare, so not first)
@@ -288,7 +289,7 @@ class KernelLaw:
                     for a in (state.pos_ned_m, state.vel_ned_m_s, goal.pos_ned_m,
                               obstacles.pos_ned_m, obstacles.vel_ned_m_s, obstacles.radius_m)
                 )  # fmt: skip
-                code = self._fn(p, vel, g, yaw, goal_yaw, op, ov, rad, kin, prm,
+                code = self._fn(p, vel, g, yaw, goal_yaw, op, ov, oa, rad, kin, prm,
                                 memory.captured, out, h, rows)  # fmt: skip
         else:
             out = [0.0] * kernel.N_OUT
@@ -302,6 +303,7 @@ class KernelLaw:
                 goal_yaw,
                 np.asarray(obstacles.pos_ned_m, f64).ravel().tolist(),
                 np.asarray(obstacles.vel_ned_m_s, f64).ravel().tolist(),
+                oa.tolist(),
                 np.asarray(obstacles.radius_m, f64).tolist(),
                 kin,
                 prm,
@@ -312,6 +314,7 @@ class KernelLaw:
             )
         status = code & kernel.STATUS_MASK
         if status >= kernel.ST_INVALID:
+            # Invalid input teaches nothing: the memory (and any estimate in it) is kept.
             return hover_output(m, kernel.PHASES[status]), memory
         if self.backend == "compiled":
             vel_cmd = out[:3]
@@ -329,8 +332,20 @@ class KernelLaw:
         command = VelocityCommand(vel_cmd, float(out[kernel.O_YAW_RATE]))
         return (
             ControlOutput(command, diag),
-            _CAPTURED if code & kernel.CAPTURED_BIT else _FREE,
+            self._next_memory(bool(code & kernel.CAPTURED_BIT), memory, obstacles, oa),
         )
+
+    def _obstacle_accel(
+        self, memory: HolonomicMemory, obstacles: Obstacles, dt_s: float
+    ) -> FloatArray:
+        """The obstacles' accelerations the filter assumes, flat (3 m): none here (zeros)."""
+        return np.zeros(3 * obstacles.count)
+
+    def _next_memory(
+        self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: FloatArray
+    ) -> HolonomicMemory:
+        """The memory for the next tick (the capture flag here)."""
+        return _CAPTURED if captured else _FREE
 
 
 class HolonomicBLF(KernelLaw):

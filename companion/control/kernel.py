@@ -174,13 +174,16 @@ def lag_rows(rows: Any, count: int, vel: Any, tau_s: float) -> None:
         rows[j + 3] = rows[j] * vx + rows[j + 1] * vy + rows[j + 2] * vz - tau_s * rows[j + 3]
 
 
-def sphere_rows(p: Any, vel: Any, op: Any, ov: Any, rad: Any, prm: Any, rows: Any, k: int) -> int:
+def sphere_rows(
+    p: Any, vel: Any, op: Any, ov: Any, oa: Any, rad: Any, prm: Any, rows: Any, k: int
+) -> int:
     """Write one row per obstacle after row ``k``; return the count (n = 0 gets none).
 
     Sphere i: h = |n|^2 - R^2 with n = p - o_i and w = vel - eta_i; dh/dt = 2 n.w and
-    d2h/dt2 = 2 |w|^2 + 2 n.a (the obstacle's acceleration neglected). Both halved: grad n,
-    drift |w|^2 + (g1 + g2) n.w + g1 g2 h / 2 (see `lag_rows`). At the centre (n = 0) no
-    direction increases h: no row; the law's escape handles it.
+    d2h/dt2 = 2 |w|^2 + 2 n.(a - alpha_i), alpha_i the obstacle's acceleration (``oa``, the
+    law's estimate; zeros where it has none). Both halved: grad n, drift |w|^2 - n.alpha_i +
+    (g1 + g2) n.w + g1 g2 h / 2 (see `lag_rows`). At the centre (n = 0) no direction increases
+    h: no row; the law's escape handles it.
     """
     px, py, pz = p[0], p[1], p[2]
     vx, vy, vz = vel[0], vel[1], vel[2]
@@ -202,7 +205,7 @@ def sphere_rows(p: Any, vel: Any, op: Any, ov: Any, rad: Any, prm: Any, rows: An
                 + wz * wz
                 + g12 * (nx * wx + ny * wy + nz * wz)
                 + half_g1g2 * (nn - r * r)
-            )
+            ) - (nx * oa[3 * i] + ny * oa[3 * i + 1] + nz * oa[3 * i + 2])
             rows[j + 4] = nn
             k += 1
     return k
@@ -461,6 +464,7 @@ def default_law(
     goal_yaw: float,
     op: Any,
     ov: Any,
+    oa: Any,
     rad: Any,
     kin: Any,
     prm: Any,
@@ -479,6 +483,7 @@ def default_law(
         goal_yaw: Goal heading, rad.
         op: Obstacle centres, flat (3 m).
         ov: Obstacle velocities, flat (3 m).
+        oa: Obstacle accelerations, flat (3 m): the filter's estimate (zeros: none).
         rad: Radii (m).
         kin: Keep-in planes, flat (`PLANE` values each; their number is ``prm[P_PLANES]``).
         prm: Parameters, see `pack_params`.
@@ -526,7 +531,7 @@ def default_law(
         # sinking onto a vehicle at the floor), the last projection wins, and the limits have
         # their margin to give.
         count = keep_in_rows(p, vel, kin, prm, rows, 0)
-        count = sphere_rows(p, vel, op, ov, rad, prm, rows, count)
+        count = sphere_rows(p, vel, op, ov, oa, rad, prm, rows, count)
         ux, uy, uz, yaw_rate, more = filter_command(ux, uy, uz, yaw_rate, vel, rows, count, prm)
         limits |= more
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz)):
@@ -565,7 +570,8 @@ _HELPERS = (
 
 _SIGNATURE = (
     "int64(float64[::1], float64[::1], float64[::1], float64, float64, float64[::1],"
-    " float64[::1], float64[::1], float64[::1], float64[::1], boolean, float64[::1],"
+    " float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], boolean,"
+    " float64[::1],"
     " float64[::1], float64[::1])"
 )
 

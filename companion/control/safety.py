@@ -40,6 +40,7 @@ from companion.control import kernel
 from companion.control.base import MAX_ABS_INPUT, ControlLaw, VehicleLimits, check_params
 from companion.control.holonomic import (
     LIMIT_SETS,
+    HolonomicMemory,
     HolonomicParams,
     KernelLaw,
     check_shapes,
@@ -77,6 +78,14 @@ class SafetyParams:
             filter keeps the vehicle, so that the daemon's failsafes at the limits themselves
             are never reached in nominal flight: the barrier's approach is asymptotic for the
             modelled response, and a real one overshoots a little.
+        obstacle_accel_max_m_s2: Clip of the obstacles' estimated acceleration (`DefaultLaw`
+            only); 0 turns the estimate off (constant-velocity obstacles, as before). The rows
+            predict each obstacle's motion to second order: without it, an obstacle circling
+            at 2-3 m/s (centripetal 2-8 m/s^2) out-turns the constant-velocity prediction
+            (9/500 lagged collisions on the stress campaign).
+        obstacle_accel_filter_s: Time constant of the first-order filter on the velocity
+            differences that estimate it (tracks update slower than the loop: their velocity
+            steps become the average acceleration over this time, not a spike).
     """
 
     g1_per_s: float = 1.0
@@ -86,9 +95,12 @@ class SafetyParams:
     tau_s: float | None = None
     clip_accel: bool = False
     keep_in_margin_m: float = 0.3
+    obstacle_accel_max_m_s2: float = 10.0
+    obstacle_accel_filter_s: float = 0.1
 
     def __post_init__(self) -> None:
         check_params(self, positive=("g1_per_s", "g2_per_s"))
+        check_params(self, non_negative=("obstacle_accel_max_m_s2", "obstacle_accel_filter_s"))
         if self.sweeps < 1 or self.keep_in_sweeps < 1:
             raise ValueError("SafetyParams.sweeps and keep_in_sweeps must be >= 1")
         if self.tau_s is not None:
@@ -172,6 +184,67 @@ class DefaultLaw(KernelLaw):
     def _pack(self) -> tuple[FloatArray, list[float]]:
         return _filter_params(self._safety, self.limits, self._keep_in, super()._pack()[0])
 
+    def initial_memory(self, state: VehicleState, goal: Goal) -> FilterMemory:
+        """Captured if the flight starts within the capture radius; no obstacle seen yet."""
+        return FilterMemory(super().initial_memory(state, goal).captured)
+
+    def _obstacle_accel(
+        self, memory: HolonomicMemory, obstacles: Obstacles, dt_s: float
+    ) -> FloatArray:
+        """First-order filtered velocity differences of the obstacles seen last tick (by id).
+
+        An obstacle new this tick (or any, after a change of ids or count, or from a memory
+        without history) gets zero; the estimate is clipped to ``obstacle_accel_max_m_s2``.
+        """
+        m = obstacles.count
+        amax = self._safety.obstacle_accel_max_m_s2
+        if not (
+            isinstance(memory, FilterMemory)
+            and amax > 0.0
+            and m
+            and memory.ids == obstacles.ids
+            and len(memory.vel) == 3 * m
+            and dt_s > 0.0
+        ):
+            return np.zeros(3 * m)
+        vel = np.asarray(obstacles.vel_ned_m_s, np.float64).reshape(-1)
+        raw = (vel - np.asarray(memory.vel)) / dt_s
+        k = (
+            min(1.0, dt_s / self._safety.obstacle_accel_filter_s)
+            if (self._safety.obstacle_accel_filter_s > 0.0)
+            else 1.0
+        )
+        acc = np.asarray(memory.acc) + k * (raw - np.asarray(memory.acc))
+        norms = np.linalg.norm(acc.reshape(m, 3), axis=1)
+        scale = np.where(norms > amax, amax / np.maximum(norms, 1e-300), 1.0)
+        acc = (acc.reshape(m, 3) * scale[:, None]).reshape(-1)
+        if not np.isfinite(acc).all():
+            return np.zeros(3 * m)
+        return np.ascontiguousarray(acc)
+
+    def _next_memory(
+        self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: FloatArray
+    ) -> FilterMemory:
+        vel = np.asarray(obstacles.vel_ned_m_s, np.float64).reshape(-1)
+        return FilterMemory(
+            captured, obstacles.ids, tuple(vel.tolist()), tuple(np.asarray(accel).tolist())
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class FilterMemory(HolonomicMemory):
+    """Memory of `DefaultLaw`: the capture flag, and what estimates the obstacles' accelerations.
+
+    Attributes:
+        ids: The obstacles' identifiers last tick.
+        vel: Their velocities last tick, flat (3 m).
+        acc: Their estimated accelerations, flat (3 m).
+    """
+
+    ids: tuple[str, ...] = ()
+    vel: tuple[float, ...] = ()
+    acc: tuple[float, ...] = ()
+
 
 class SafetyFilter(Generic[M]):
     """Wrap any `ControlLaw`: lag-aware CBF correction, then speed/accel/yaw-rate limits.
@@ -253,7 +326,9 @@ class SafetyFilter(Generic[M]):
             return hover_output(m, "invalid_input"), new_memory
         rows: Any = [0.0] * (kernel.ROW * (m + len(kin) // kernel.PLANE + 1))
         count = kernel.keep_in_rows(p, vel, kin, prm, rows, 0)
-        count = kernel.sphere_rows(p, vel, op, ov, rad, prm, rows, count)
+        # Stateless: no estimate of the obstacles' accelerations (DefaultLaw keeps one).
+        oa = [0.0] * (3 * m)
+        count = kernel.sphere_rows(p, vel, op, ov, oa, rad, prm, rows, count)
         ux, uy, uz, yaw_rate, mask = kernel.filter_command(
             ux, uy, uz, yaw_rate, vel, rows, count, prm
         )

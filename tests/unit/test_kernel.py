@@ -78,7 +78,9 @@ def _assert_same(a, b) -> None:
     assert da.limits_active == db.limits_active
     assert (math.isnan(da.v1) and math.isnan(db.v1)) or da.v1 == db.v1
     np.testing.assert_array_equal(da.h, db.h)
-    assert ma == mb
+    # DefaultLaw's memory also carries its obstacle-acceleration estimate (FilterMemory); from
+    # a memory without history the estimate is zero, so the bits are the generic filter's.
+    assert ma.captured == mb.captured
 
 
 def _step(law, state, obs, goal, captured: bool):

@@ -55,11 +55,14 @@ def _obs(pos, vel, radius) -> Obstacles:
     )
 
 
-def _cbf_residual(p, vel, u, o, eta, r, tau, g1=1.0, g2=2.0):
-    """d(psi1)/dt + g2 psi1 for the first-order velocity model (>= 0 means satisfied)."""
+def _cbf_residual(p, vel, u, o, eta, r, tau, g1=1.0, g2=2.0, alpha=None):
+    """d(psi1)/dt + g2 psi1 for the first-order velocity model (>= 0 means satisfied).
+
+    ``alpha``: the obstacle's acceleration (zero if None).
+    """
     n, w = p - o, vel - eta
     h = n @ n - r * r
-    a = (u - vel) / tau
+    a = (u - vel) / tau - (np.zeros(3) if alpha is None else alpha)
     psi1 = 2 * n @ w + g1 * h
     dpsi1 = 2 * w @ w + 2 * n @ a + g1 * 2 * n @ w
     return dpsi1 + g2 * psi1
@@ -179,6 +182,7 @@ def test_each_row_is_the_cbf_condition_itself():
         p, vel = rng.uniform(-1, 1, size=3), rng.uniform(-2, 2, size=3)
         o = rng.uniform(-8, 8, size=(m, 3))
         eta = rng.uniform(-0.6, 0.6, size=(m, 3))
+        alpha = rng.uniform(-5.0, 5.0, size=(m, 3))  # the obstacles' accelerations
         r = rng.uniform(0.3, 1.0, size=m)
         rows = [0.0] * (kernel.ROW * m)
         count = kernel.sphere_rows(
@@ -186,6 +190,7 @@ def test_each_row_is_the_cbf_condition_itself():
             vel.tolist(),
             o.ravel().tolist(),
             eta.ravel().tolist(),
+            alpha.ravel().tolist(),
             r.tolist(),
             prm,
             rows,
@@ -198,7 +203,7 @@ def test_each_row_is_the_cbf_condition_itself():
             u = rng.uniform(-3, 3, size=3)
             for i in range(m):
                 n, b = table[i, :3], table[i, 3]
-                res = _cbf_residual(p, vel, u, o[i], eta[i], r[i], tau, g1, g2)
+                res = _cbf_residual(p, vel, u, o[i], eta[i], r[i], tau, g1, g2, alpha[i])
                 np.testing.assert_allclose(n @ u - b, res * tau / 2, rtol=1e-9, atol=1e-9)
                 np.testing.assert_array_equal(n, p - o[i])
                 assert table[i, 4] == pytest.approx(float(n @ n))
@@ -208,7 +213,7 @@ def test_a_vehicle_at_a_centre_gets_no_row():
     rows = [0.0] * kernel.ROW
     prm = [0.0] * kernel.N_PARAMS
     assert kernel.sphere_rows([1.0, 2.0, 3.0], [0.0] * 3, [1.0, 2.0, 3.0], [0.0] * 3,
-                              [0.5], prm, rows, 0) == 0  # fmt: skip
+                              [0.0] * 3, [0.5], prm, rows, 0) == 0  # fmt: skip
 
 
 def test_project_cyclic_reports_no_change_when_feasible():

@@ -122,3 +122,53 @@ def test_oracle_without_obstacles_lets_every_manoeuvre_escape():
         _state((0.0, 0.0, 0.0)), [], campaign.PLANTS["lagged"], max_speed_m_s=3.0, directions=50
     )
     assert v.avoidable and v.escapes == v.manoeuvres == 51
+
+
+# -- the default law's obstacle-acceleration estimate -----------------------------------------
+
+
+def test_default_law_estimates_obstacle_acceleration_from_velocity_differences():
+    from companion.control.safety import DefaultLaw, FilterMemory, SafetyParams
+    from companion.types import Obstacles
+
+    law = DefaultLaw(safety=SafetyParams(obstacle_accel_filter_s=0.1), backend="python")
+    state = _state((0.0, 0.0, 0.0))
+    goal = Goal(np.array([10.0, 0.0, 0.0]))
+
+    def obs(vx, ids=("a",)):
+        return Obstacles(np.array([[5.0, 0.0, 0.0]]), np.array([[vx, 0.0, 0.0]]), np.ones(1), ids)
+
+    mem = law.initial_memory(state, goal)
+    assert isinstance(mem, FilterMemory) and mem.acc == ()
+    _, mem = law.step(mem, state, obs(0.0), goal, 0.02)
+    assert mem.acc == (0.0, 0.0, 0.0)  # first sight: no estimate
+    _, mem = law.step(mem, state, obs(-0.1), goal, 0.02)
+    # raw -5 m/s^2 through the first-order filter: 0.02 / 0.1 of the way.
+    np.testing.assert_allclose(mem.acc, (-1.0, 0.0, 0.0), rtol=1e-12)
+    _, mem = law.step(mem, state, obs(-1.0), goal, 0.02)  # raw -45: clipped to 10 m/s^2
+    assert np.linalg.norm(mem.acc) <= 10.0 + 1e-12
+    _, mem2 = law.step(mem, state, obs(-1.0, ("b",)), goal, 0.02)
+    assert mem2.acc == (0.0, 0.0, 0.0)  # another obstacle: no history
+    # The estimate moves the command: an obstacle accelerating toward the vehicle pushes harder.
+    near = Obstacles(np.array([[1.6, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]), np.ones(1), ("a",))
+    with_acc = FilterMemory(False, ("a",), (-0.9, 0.0, 0.0), (-8.0, 0.0, 0.0))
+    still = FilterMemory(False, ("a",), (-1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    u_acc = law.step(with_acc, state, near, goal, 0.02)[0].command.vel_ned_m_s
+    u_still = law.step(still, state, near, goal, 0.02)[0].command.vel_ned_m_s
+    assert u_acc[0] < u_still[0] - 0.1
+
+
+def test_a_fast_circling_obstacle_hits_the_constant_velocity_filter_but_not_the_default():
+    # Stress scenario 30 of seed 0: one sphere circling at 2.9 m/s on a 1.07 m circle
+    # (7.9 m/s^2 centripetal) across the path, lagged plant. The escape oracle has an escape.
+    from companion.control.safety import DefaultLaw, SafetyParams
+
+    sc = campaign.generate_stress_scenario(0, 30)
+    cfg = campaign.sim_config("lagged")
+    lim = campaign.CAMPAIGN_LIMITS
+    blind = DefaultLaw(None, SafetyParams(obstacle_accel_max_m_s2=0.0), lim)
+    res = simulate(blind, sc.start, sc.goal, sc.obstacles, cfg).summary
+    assert res.collisions == 1 and res.min_clearance_m < -0.1
+    assert campaign.is_avoidable(sc, "lagged")
+    res = simulate(DefaultLaw(None, None, lim), sc.start, sc.goal, sc.obstacles, cfg).summary
+    assert res.collisions == 0 and res.min_clearance_m > 0.5
