@@ -268,8 +268,9 @@ class KernelLaw:
                 prm, kin = packed.tolist(), planes
             self._prm, self._kin = prm, kin
         yaw, goal_yaw = float(state.yaw_rad), float(goal.yaw_rad)
-        oa = self._obstacle_accel(memory, obstacles, dt_s)
+        accel = self._obstacle_accel(memory, obstacles, dt_s)
         if self.backend == "compiled":
+            oa: Any = np.array(accel, dtype=np.float64)
             out: Any = np.empty(kernel.N_OUT)
             h: Any = np.empty(m)
             rows = self._rows
@@ -303,7 +304,7 @@ class KernelLaw:
                 goal_yaw,
                 np.asarray(obstacles.pos_ned_m, f64).ravel().tolist(),
                 np.asarray(obstacles.vel_ned_m_s, f64).ravel().tolist(),
-                oa.tolist(),
+                accel,
                 np.asarray(obstacles.radius_m, f64).tolist(),
                 kin,
                 prm,
@@ -332,17 +333,17 @@ class KernelLaw:
         command = VelocityCommand(vel_cmd, float(out[kernel.O_YAW_RATE]))
         return (
             ControlOutput(command, diag),
-            self._next_memory(bool(code & kernel.CAPTURED_BIT), memory, obstacles, oa),
+            self._next_memory(bool(code & kernel.CAPTURED_BIT), memory, obstacles, accel),
         )
 
     def _obstacle_accel(
         self, memory: HolonomicMemory, obstacles: Obstacles, dt_s: float
-    ) -> FloatArray:
+    ) -> list[float]:
         """The obstacles' accelerations the filter assumes, flat (3 m): none here (zeros)."""
-        return np.zeros(3 * obstacles.count)
+        return [0.0] * (3 * obstacles.count)
 
     def _next_memory(
-        self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: FloatArray
+        self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: list[float]
     ) -> HolonomicMemory:
         """The memory for the next tick (the capture flag here)."""
         return _CAPTURED if captured else _FREE

@@ -190,45 +190,44 @@ class DefaultLaw(KernelLaw):
 
     def _obstacle_accel(
         self, memory: HolonomicMemory, obstacles: Obstacles, dt_s: float
-    ) -> FloatArray:
+    ) -> list[float]:
         """First-order filtered velocity differences of the obstacles seen last tick (by id).
 
         An obstacle new this tick (or any, after a change of ids or count, or from a memory
         without history) gets zero; the estimate is clipped to ``obstacle_accel_max_m_s2``.
+        Plain floats: a few microseconds per tick for a few obstacles.
         """
         m = obstacles.count
         amax = self._safety.obstacle_accel_max_m_s2
-        if not (
-            isinstance(memory, FilterMemory)
-            and amax > 0.0
-            and m
-            and memory.ids == obstacles.ids
-            and len(memory.vel) == 3 * m
-            and dt_s > 0.0
-        ):
-            return np.zeros(3 * m)
-        vel = np.asarray(obstacles.vel_ned_m_s, np.float64).reshape(-1)
-        raw = (vel - np.asarray(memory.vel)) / dt_s
-        k = (
-            min(1.0, dt_s / self._safety.obstacle_accel_filter_s)
-            if (self._safety.obstacle_accel_filter_s > 0.0)
-            else 1.0
-        )
-        acc = np.asarray(memory.acc) + k * (raw - np.asarray(memory.acc))
-        norms = np.linalg.norm(acc.reshape(m, 3), axis=1)
-        scale = np.where(norms > amax, amax / np.maximum(norms, 1e-300), 1.0)
-        acc = (acc.reshape(m, 3) * scale[:, None]).reshape(-1)
-        if not np.isfinite(acc).all():
-            return np.zeros(3 * m)
-        return np.ascontiguousarray(acc)
+        prev = memory.vel if isinstance(memory, FilterMemory) else ()
+        if not (amax > 0.0 and m and len(prev) == 3 * m and dt_s > 0.0):
+            return [0.0] * (3 * m)
+        assert isinstance(memory, FilterMemory)
+        if memory.ids != obstacles.ids:
+            return [0.0] * (3 * m)
+        tf = self._safety.obstacle_accel_filter_s
+        k = min(1.0, dt_s / tf) if tf > 0.0 else 1.0
+        vel = obstacles.vel_ned_m_s.ravel().tolist()
+        old = memory.acc
+        acc = [0.0] * (3 * m)
+        for i in range(m):
+            j = 3 * i
+            ax = old[j] + k * ((vel[j] - prev[j]) / dt_s - old[j])
+            ay = old[j + 1] + k * ((vel[j + 1] - prev[j + 1]) / dt_s - old[j + 1])
+            az = old[j + 2] + k * ((vel[j + 2] - prev[j + 2]) / dt_s - old[j + 2])
+            norm = math.sqrt(ax * ax + ay * ay + az * az)
+            if not math.isfinite(norm):
+                ax = ay = az = 0.0
+            elif norm > amax:
+                ax, ay, az = ax * amax / norm, ay * amax / norm, az * amax / norm
+            acc[j], acc[j + 1], acc[j + 2] = ax, ay, az
+        return acc
 
     def _next_memory(
-        self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: FloatArray
+        self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: list[float]
     ) -> FilterMemory:
-        vel = np.asarray(obstacles.vel_ned_m_s, np.float64).reshape(-1)
-        return FilterMemory(
-            captured, obstacles.ids, tuple(vel.tolist()), tuple(np.asarray(accel).tolist())
-        )
+        vel = tuple(obstacles.vel_ned_m_s.ravel().tolist())
+        return FilterMemory(captured, obstacles.ids, vel, tuple(accel))
 
 
 @dataclass(frozen=True, slots=True)
