@@ -104,6 +104,13 @@ def _cells(runs: Sequence[tuple[str, Outcome]]) -> dict[tuple[str, str, str], li
     return cells
 
 
+def _save(fig: plt.Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot(out: Path, runs: Sequence[tuple[str, Outcome]]) -> list[Path]:
     """Clearance histograms, rates against obstacle speed, time-to-goal distributions."""
     cells = _cells(runs)
@@ -131,10 +138,7 @@ def plot(out: Path, runs: Sequence[tuple[str, Outcome]]) -> list[Path]:
         ax.set_xlabel("min clearance (m), clipped to [-1, 2]")
         ax.legend(fontsize=7)
     axes[0].set_ylabel("scenarios")
-    paths.append(out / "clearance_hist.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out / "clearance_hist.png"))
 
     fig, axes = grid("Reached (solid) and collided (dashed) against the fastest obstacle")
     for ax, (suite, plant) in zip(axes, panels, strict=True):
@@ -163,10 +167,7 @@ def plot(out: Path, runs: Sequence[tuple[str, Outcome]]) -> list[Path]:
         ax.set_ylim(-2, 102)
         ax.legend(fontsize=7)
     axes[0].set_ylabel("% of scenarios")
-    paths.append(out / "rates_vs_speed.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out / "rates_vs_speed.png"))
 
     fig, axes = grid("Time to goal (reached scenarios)")
     bins = np.linspace(0.0, 30.0, 61)
@@ -180,8 +181,5 @@ def plot(out: Path, runs: Sequence[tuple[str, Outcome]]) -> list[Path]:
         ax.set_xlabel("time to goal (s)")
         ax.legend(fontsize=7)
     axes[0].set_ylabel("density")
-    paths.append(out / "time_to_goal.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out / "time_to_goal.png"))
     return paths

@@ -78,6 +78,26 @@ class APFParams:
         )  # fmt: skip
 
 
+def travel_yaw_rate(
+    ux: float,
+    uy: float,
+    speed: float,
+    state: VehicleState,
+    goal: Goal,
+    *,
+    gain_per_s: float,
+    travel_speed_m_s: float,
+    max_rate_rad_s: float,
+) -> tuple[float, bool]:
+    """The default's heading rule for the baselines: nose along travel when fast, else goal yaw.
+
+    Returns:
+        (yaw rate, True if it was clipped to ``max_rate_rad_s``).
+    """
+    target = math.atan2(uy, ux) if speed > travel_speed_m_s else float(goal.yaw_rad)
+    return clip_rate(gain_per_s * wrap_pi(target - float(state.yaw_rad)), max_rate_rad_s)
+
+
 class APFLaw:
     """Khatib-style potential field with velocity-aware repulsion (see the module docstring)."""
 
@@ -133,12 +153,11 @@ class APFLaw:
         ux, uy, uz, speed, clipped = clip_speed(ux, uy, uz, self.limits.max_speed_m_s)
         if clipped:
             limits.add("speed")
-        moving = speed > prm.yaw_travel_speed_m_s
-        target = math.atan2(uy, ux) if moving else float(goal.yaw_rad)
-        rate, clipped = clip_rate(
-            prm.yaw_gain_per_s * wrap_pi(target - float(state.yaw_rad)),
-            self.limits.max_yaw_rate_rad_s,
-        )
+        rate, clipped = travel_yaw_rate(
+            ux, uy, speed, state, goal, gain_per_s=prm.yaw_gain_per_s,
+            travel_speed_m_s=prm.yaw_travel_speed_m_s,
+            max_rate_rad_s=self.limits.max_yaw_rate_rad_s,
+        )  # fmt: skip
         if clipped:
             limits.add("yaw_rate")
         if not math.isfinite(ux + uy + uz + rate):

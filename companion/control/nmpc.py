@@ -39,10 +39,10 @@ from typing import Any
 
 import numpy as np
 
+from companion.control.apf import travel_yaw_rate
 from companion.control.base import VehicleLimits, check_params
-from companion.control.kernel import clip_rate, clip_speed
+from companion.control.kernel import clip_speed
 from companion.errors import DependencyError
-from companion.frames import wrap_pi
 from companion.types import (
     ControlOutput,
     Diagnostics,
@@ -267,12 +267,11 @@ class NMPCLaw:
         k = min(int(since * dt_s / prm.step_s + 1e-9), prm.horizon - 1)
         ux, uy, uz = (float(x) for x in plan[3 * k : 3 * k + 3])
         ux, uy, uz, speed, _ = clip_speed(ux, uy, uz, self.limits.max_speed_m_s)
-        moving = speed > prm.yaw_travel_speed_m_s
-        target = math.atan2(uy, ux) if moving else float(goal.yaw_rad)
-        rate, _ = clip_rate(
-            prm.yaw_gain_per_s * wrap_pi(target - float(state.yaw_rad)),
-            self.limits.max_yaw_rate_rad_s,
-        )
+        rate, _ = travel_yaw_rate(
+            ux, uy, speed, state, goal, gain_per_s=prm.yaw_gain_per_s,
+            travel_speed_m_s=prm.yaw_travel_speed_m_s,
+            max_rate_rad_s=self.limits.max_yaw_rate_rad_s,
+        )  # fmt: skip
         n_ = p[None, :] - np.asarray(obstacles.pos_ned_m, np.float64)
         h = np.einsum("ij,ij->i", n_, n_) - np.asarray(obstacles.radius_m, np.float64) ** 2
         out = ControlOutput(
