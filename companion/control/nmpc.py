@@ -171,9 +171,6 @@ class _Problem:
         self.ubg = np.array(ubg)
 
 
-_PROBLEMS: dict[tuple[NMPCParams, VehicleLimits, int], _Problem] = {}
-
-
 class NMPCLaw:
     """Nonlinear MPC on the lagged model (see the module docstring)."""
 
@@ -188,12 +185,16 @@ class NMPCLaw:
         _casadi()
         self.params = params or NMPCParams()
         self.limits = limits or VehicleLimits()
+        # One solver per law (per flight), not per process: no solver state can pass from one
+        # flight to the next, so a replay of one scenario alone gives the campaign's bits
+        # (building it costs ~0.1 s, against ~8 s of solves per flight).
+        self._problems: dict[tuple[NMPCParams, VehicleLimits, int], _Problem] = {}
 
     def _problem(self, m: int) -> _Problem:
         key = (self.params, self.limits, m)
-        prob = _PROBLEMS.get(key)
+        prob = self._problems.get(key)
         if prob is None:
-            prob = _PROBLEMS[key] = _Problem(self.params, self.limits, m)
+            prob = self._problems[key] = _Problem(self.params, self.limits, m)
         return prob
 
     def initial_memory(self, state: VehicleState, goal: Goal) -> NMPCMemory:
