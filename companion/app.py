@@ -38,6 +38,7 @@ import numpy as np
 from companion.config.mission import Mission
 from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
+from companion.control.safety import filter_tau_s, set_filter_tau
 from companion.daemon.geometry import (
     Geodetic,
     Geofence,
@@ -93,6 +94,7 @@ from companion.types import (
     ControlOutput,
     FloatArray,
     Goal,
+    Obstacles,
     VehicleState,
     VelocityCommand,
     vec3,
@@ -297,6 +299,15 @@ class Daemon:
         self._start_s = clock()
         self.limits = mission_limits(mission)
         self.law: ControlLaw[Any] = law or mission.build_law(self.limits)
+        # Identification of the autopilot's response: the filter's model and the delay the
+        # state is predicted over (configured until confident, never faster than configured).
+        configured_tau = filter_tau_s(self.law)
+        self.response = cfg.identification.build(
+            self.limits.tau_s if configured_tau is None else configured_tau
+        )
+        self._applied_tau_s = self.response.model.tau_s
+        self._next_ident_s = -math.inf
+        self._ident_warned = False
         self._scripted = mission_obstacles(mission)
         # With tracks the live part is plugged in by `run` (it needs the running loop).
         self._wants_tracks = obstacles is None and cfg.obstacles_from != "scripted"
@@ -469,7 +480,9 @@ class Daemon:
         output: ControlOutput | None = None
         finite = True
         if self.memory.state in (State.NAVIGATING, State.HOLDING) and vstate and goal is not None:
-            output, finite = self._control(vstate, snap, goal)
+            # The command takes effect after the autopilot's delay: the law sees that instant.
+            ahead, obstacles_ahead = self.response.predict(vstate, snap.obstacles, now)
+            output, finite = self._control(ahead, obstacles_ahead, goal)
 
         dist = (
             math.dist(pos.tolist(), goal.pos_ned_m.tolist())
@@ -529,6 +542,18 @@ class Daemon:
         # Side work from here on: the setpoint is out; nothing below may end the loop.
         self._view = (now, dist, snap)
         try:
+            flown = (
+                decision.setpoint == Setpoint.CONTROL
+                and command is not None
+                and math.isfinite(sent_s)
+                and v.in_guided_mode()
+                and est.armed
+                and not obs.on_ground
+            )
+            self._identify(now, command if flown else None, vstate)
+        except Exception:
+            self._side_error("identification")
+        try:
             self._notify_systemd(timing, goals, dist)
         except Exception:
             self._side_error("systemd")
@@ -562,6 +587,35 @@ class Daemon:
         if now >= self._next_link_log_s:
             self._next_link_log_s = now + _LINK_LOG_PERIOD_S
             self._log_link_counters()
+
+    def _identify(
+        self, now_s: float, flown: VelocityCommand | None, vstate: VehicleState | None
+    ) -> None:
+        """Fold the tick into the identifier; at 1 Hz re-fit and hand the filter its tau."""
+        response = self.response
+        response.observe(
+            now_s,
+            flown.vel_ned_m_s if flown is not None else None,
+            vstate.vel_ned_m_s if vstate is not None else None,
+            flown is not None,
+        )
+        if now_s < self._next_ident_s:
+            return
+        self._next_ident_s = now_s + 1.0
+        model = response.refresh()
+        # Re-packing the filter's parameters costs little, but not every second for noise.
+        if abs(model.tau_s - self._applied_tau_s) > 0.02 * self._applied_tau_s:
+            if set_filter_tau(self.law, model.tau_s):
+                logger.info(
+                    "identified response: tau horizontal %.2f s, vertical %.2f s, delay %.2f s;"
+                    " the safety filter assumes tau %.2f s (configured %.2f s)",
+                    model.tau_h_s, model.tau_v_s, model.ident_delay_s, model.tau_s,
+                    response.configured_tau_s,
+                )  # fmt: skip
+            self._applied_tau_s = model.tau_s
+        if response.warning is not None and not self._ident_warned:
+            self._ident_warned = True
+            logger.warning("%s", response.warning)
 
     def _side_error(self, kind: str) -> None:
         """Count and log (at most once per 5 s per kind) an error of the tick's side work."""
@@ -651,6 +705,15 @@ class Daemon:
             "obstacles": snap.obstacles.count,
             "obstacles_fresh": snap.fresh,
             "reason": status.reason,
+            "filter_tau_s": round(self._applied_tau_s, 3),
+            **{
+                name: round(value, 3) if math.isfinite(value) else None
+                for name, value in (
+                    ("ident_tau_h_s", self.response.model.tau_h_s),
+                    ("ident_tau_v_s", self.response.model.tau_v_s),
+                    ("ident_delay_s", self.response.model.ident_delay_s),
+                )
+            },
         }
 
     def track_counters(self) -> dict[str, Any] | None:
@@ -675,11 +738,11 @@ class Daemon:
         }
 
     def _control(
-        self, vstate: VehicleState, snap: ObstacleSnapshot, goal: Goal
+        self, vstate: VehicleState, obstacles: Obstacles, goal: Goal
     ) -> tuple[ControlOutput | None, bool]:
         try:
             output, memory = self.law.step(
-                self._law_memory, vstate, snap.obstacles, goal, self.loop.period_s
+                self._law_memory, vstate, obstacles, goal, self.loop.period_s
             )
         except Exception:
             logger.exception("control law %s raised; treating its output as invalid", self.law.name)
@@ -719,6 +782,7 @@ class Daemon:
         est = self.vehicle.estimate
         diag = output.diagnostics if output is not None else None
         h_min = float(np.min(diag.h)) if diag is not None and diag.h.size else math.nan
+        ident = self.response.model
         rec = TickRecord(
             t_s=timing.wake_s - self._start_s,
             state=self.memory.state.value,
@@ -735,13 +799,16 @@ class Daemon:
             v1=diag.v1 if diag is not None else math.nan,
             h_min_m2=h_min,
             phase=diag.phase if diag is not None else "",
-            limits_active=(tuple(diag.limits_active) if diag is not None else ())
-            + tuple(clipped),
+            limits_active=(tuple(diag.limits_active) if diag is not None else ()) + tuple(clipped),
             obstacles=snap.obstacles,
             late_s=timing.late_s,
             compute_s=sent_s - timing.wake_s,
             overruns=self.loop.stats.overruns,
             early_s=timing.early_s,
+            filter_tau_s=self._applied_tau_s,
+            ident_tau_h_s=ident.tau_h_s,
+            ident_tau_v_s=ident.tau_v_s,
+            ident_delay_s=ident.ident_delay_s,
         )
         if self._log is not None:
             self._log.write(rec)

@@ -10,7 +10,9 @@ what the tick sent (none / neutral / control / climb); ``cmd_v{n,e,d}_m_s`` and
 ``limits_active`` (``|``-separated) from the control law; ``clearance_min_m``; ``late_s`` wake-up
 lateness after the deadline, ``early_s`` how long before its deadline the tick started (early
 wake on a fresh pose), ``compute_s`` wake to setpoint handed to the socket (empty if none),
-``overruns``;
+``overruns``; ``filter_tau_s`` the time constant the safety filter assumed, ``ident_tau_h_s``,
+``ident_tau_v_s`` and ``ident_delay_s`` the identified response (`companion.ident`; empty until
+confident);
 then per obstacle ``obs_<id>_{n,e,d}_m``, ``obs_<id>_r_m`` and ``obs_<id>_h_m2``.
 
 Obstacles not known when the log opens (live Zenoh tracks come and go by id) cannot have fixed
@@ -53,6 +55,7 @@ _BASE = (
     "cmd_vn_m_s", "cmd_ve_m_s", "cmd_vd_m_s", "cmd_yaw_rate_rad_s",
     "v1", "h_min_m2", "phase", "limits_active", "clearance_min_m",
     "late_s", "early_s", "compute_s", "overruns",
+    "filter_tau_s", "ident_tau_h_s", "ident_tau_v_s", "ident_delay_s",
 )  # fmt: skip
 
 
@@ -81,6 +84,10 @@ class TickRecord:
     compute_s: float
     overruns: int
     early_s: float = 0.0
+    filter_tau_s: float = math.nan
+    ident_tau_h_s: float = math.nan
+    ident_tau_v_s: float = math.nan
+    ident_delay_s: float = math.nan
 
 
 _FMT: dict[int, str] = {}
@@ -219,6 +226,7 @@ class FlightLog:
         seg1 = (*p, *v, rec.yaw_rad, rec.pose_age_s, *g, dist)
         seg2 = (*c, cmd.yaw_rate_rad_s if cmd is not None else math.nan, rec.v1, rec.h_min_m2)
         seg3 = (clearance, rec.late_s, rec.early_s, rec.compute_s)
+        seg5 = (rec.filter_tau_s, rec.ident_tau_h_s, rec.ident_tau_v_s, rec.ident_delay_s)
         index = self._index if o.ids == self.obstacle_ids else {k: i for i, k in enumerate(o.ids)}
         seg4: list[float] = []
         for oid in self.obstacle_ids:
@@ -232,6 +240,7 @@ class FlightLog:
             head + ("1" if rec.armed else "0"),
             _floats(seg1), _cell(rec.setpoint), _floats(seg2), _cell(rec.phase),
             _cell("|".join(sorted(rec.limits_active))), _floats(seg3), str(rec.overruns),
+            _floats(seg5),
         ))  # fmt: skip
         if seg4:
             line += "," + _floats(seg4)
@@ -345,3 +354,77 @@ def read_trace(path: str | Path) -> Trace:
         obstacle_ids=tuple(ids),
         goal_ned_m=goal,
     )
+
+
+@dataclass(frozen=True, slots=True)
+class ResponseSeries:
+    """What identification needs from a flight log, one entry per tick (`read_response`).
+
+    Attributes:
+        t_s: Tick times.
+        cmd_vel_ned_m_s: The velocity setpoint sent (None: none at that tick).
+        vel_ned_m_s: The measured velocity (None: unknown).
+        followed: The tick sent a control setpoint while navigating or holding (the autopilot
+            was flying our setpoints; the daemon leaves those states when it is not).
+    """
+
+    t_s: list[float]
+    cmd_vel_ned_m_s: list[tuple[float, float, float] | None]
+    vel_ned_m_s: list[tuple[float, float, float] | None]
+    followed: list[bool]
+
+    @property
+    def flown_ticks(self) -> int:
+        """Ticks whose setpoint the autopilot flew."""
+        return sum(self.followed)
+
+
+def _vec(row: dict[str, str], names: tuple[str, str, str]) -> tuple[float, float, float] | None:
+    try:
+        return (float(row[names[0]]), float(row[names[1]]), float(row[names[2]]))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def read_response(path: str | Path) -> ResponseSeries:
+    """Read the (setpoint sent, velocity measured) stream of a flight log.
+
+    Raises:
+        CompanionError: the file is missing or is not a flight log.
+    """
+    p = Path(path)
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            fields = reader.fieldnames or []
+            missing = [
+                c
+                for c in ("t_s", "state", "setpoint", "vel_n_m_s", "cmd_vn_m_s")
+                if c not in fields
+            ]
+            if missing:
+                raise CompanionError(
+                    f"{p} is not a flight log (missing columns {', '.join(missing)})"
+                )
+            out = ResponseSeries([], [], [], [])
+            last_t = -math.inf
+            for row in reader:
+                try:
+                    t = float(row["t_s"])
+                except (TypeError, ValueError):
+                    continue  # a torn last row
+                if not t > last_t:
+                    continue
+                last_t = t
+                cmd = _vec(row, ("cmd_vn_m_s", "cmd_ve_m_s", "cmd_vd_m_s"))
+                out.t_s.append(t)
+                out.cmd_vel_ned_m_s.append(cmd)
+                out.vel_ned_m_s.append(_vec(row, ("vel_n_m_s", "vel_e_m_s", "vel_d_m_s")))
+                out.followed.append(
+                    cmd is not None
+                    and row.get("setpoint") == "control"
+                    and row.get("state") in ("navigating", "holding")
+                )
+    except OSError as exc:
+        raise CompanionError(f"cannot read flight log {p}: {exc.strerror or exc}") from exc
+    return out

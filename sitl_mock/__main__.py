@@ -22,7 +22,7 @@ from pathlib import Path
 
 from companion.errors import ConfigError
 from sitl_mock.config import MockConfig, read_signing_key
-from sitl_mock.dynamics import DynamicsParams
+from sitl_mock.dynamics import PERSONALITY_DYNAMICS, DynamicsParams
 from sitl_mock.faults import Direction, FaultConfig
 from sitl_mock.flightstack import StackConfig
 from sitl_mock.obstacle_publisher import TrackFaults, TrackPublishConfig, ZenohOptions
@@ -68,6 +68,18 @@ def _param(text: str) -> tuple[str, float]:
         return name.strip().upper(), float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
+
+
+def _dynamics(args: argparse.Namespace) -> DynamicsParams:
+    """The personality's response, with what the command line overrides."""
+    base = PERSONALITY_DYNAMICS[args.autopilot]
+    return replace(
+        base,
+        tau_s=base.tau_s if args.tau is None else args.tau,
+        tau_z_s=base.tau_z_s if args.tau_z is None else args.tau_z,
+        delay_s=base.delay_s if args.delay is None else args.delay,
+        max_accel_xy_m_s2=args.max_accel,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -141,7 +153,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wind", type=_triple, default=(0.0, 0.0, 0.0), help="wind N,E,D in m/s")
     p.add_argument("--gust-std", type=float, default=0.0, help="gust standard deviation, m/s")
     p.add_argument("--pos-noise", type=float, default=0.0, help="reported-position noise std, m")
-    p.add_argument("--tau", type=float, default=_DYN.tau_s, help="velocity time constant, s")
+    p.add_argument(
+        "--tau",
+        type=float,
+        default=None,
+        help="horizontal velocity time constant, s (default: the personality's, px4 1.1, "
+        "ardupilot 0.5)",
+    )
+    p.add_argument(
+        "--tau-z",
+        type=float,
+        default=None,
+        help="vertical velocity time constant, s (default: the personality's, 0.21 / 0.34)",
+    )
+    p.add_argument(
+        "--delay",
+        type=float,
+        default=None,
+        help="command delay, s (default: the personality's, 0.05 / 0.18)",
+    )
     p.add_argument(
         "--max-accel",
         type=float,
@@ -321,7 +351,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         home_lat_deg=home[0],
         home_lon_deg=home[1],
         home_alt_amsl_m=home[2],
-        dynamics=DynamicsParams(tau_s=args.tau, max_accel_xy_m_s2=args.max_accel),
+        dynamics=_dynamics(args),
         stack=StackConfig(rc_present=args.rc_present),
         params=dict(args.param),
         wind_ned_m_s=args.wind,

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Literal
 
 from companion.scenario import ScriptedObstacle
-from sitl_mock.dynamics import DynamicsParams
+from sitl_mock.dynamics import PERSONALITY_DYNAMICS, DynamicsParams
 from sitl_mock.faults import FaultConfig
 from sitl_mock.flightstack import StackConfig
 from sitl_mock.groundtruth import GoalSpec
@@ -21,6 +21,10 @@ from sitl_mock.scenario_loader import MockScenario
 
 Autopilot = Literal["px4", "ardupilot"]
 Address = tuple[str, int]
+
+
+PERSONALITY = DynamicsParams()
+"""Marks `MockConfig.dynamics` as not given: the personality's own response is used."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,7 +46,8 @@ class MockConfig:
         home_alt_amsl_m: Home altitude above mean sea level.
         start_pos_ned_m: Where the vehicle rests at start (z = 0 is the ground at home).
         start_yaw_rad: Initial heading.
-        dynamics: Point-mass parameters.
+        dynamics: Point-mass parameters (default `PERSONALITY`: the personality's response,
+            `sitl_mock.dynamics.PERSONALITY_DYNAMICS`).
         stack: Flight-stack knobs that are not autopilot parameters.
         params: Autopilot parameter overrides (name -> value), applied at start.
         wind_ned_m_s: Constant wind.
@@ -90,7 +95,7 @@ class MockConfig:
     home_alt_amsl_m: float = 488.0
     start_pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_yaw_rad: float = 0.0
-    dynamics: DynamicsParams = field(default_factory=DynamicsParams)
+    dynamics: DynamicsParams = PERSONALITY
     stack: StackConfig = field(default_factory=StackConfig)
     params: Mapping[str, float] = field(default_factory=dict)
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -118,6 +123,8 @@ class MockConfig:
     def __post_init__(self) -> None:
         if self.autopilot not in ("px4", "ardupilot"):
             raise ValueError(f"autopilot must be px4 or ardupilot, got {self.autopilot!r}")
+        if self.dynamics is PERSONALITY:
+            object.__setattr__(self, "dynamics", PERSONALITY_DYNAMICS[self.autopilot])
         if not 1 <= self.system_id <= 255:
             raise ValueError(f"system_id must be in 1..255, got {self.system_id}")
         for name in ("physics_rate_hz", "speed_factor", "trajectory_rate_hz"):

@@ -8,7 +8,8 @@ State / inputs / outputs / parameters:
     params:  `DynamicsParams`
 
 The autopilot's velocity loop is modelled as a first-order response toward the velocity target
-(time constant ``tau_s``) whose acceleration is clipped (horizontal norm and vertical separately),
+(time constants ``tau_s`` horizontally, ``tau_z_s`` vertically, after a command delay
+``delay_s``) whose acceleration is clipped (horizontal norm and vertical separately),
 because a real multirotor is acceleration-limited: measured on ArduCopter SITL defaults, a 2 m/s
 step is reached in about 1.5 s. The defaults reproduce that (90 % of a 2 m/s step after ~1.2 s,
 95 % after ~1.6 s). With the motors off the vehicle falls under gravity; the ground
@@ -34,7 +35,12 @@ class DynamicsParams:
     """Physical parameters of the point-mass model.
 
     Attributes:
-        tau_s: Time constant of the velocity-tracking response.
+        tau_s: Time constant of the velocity-tracking response (horizontal, and vertical
+            unless ``tau_z_s`` is given).
+        tau_z_s: Time constant of the vertical response (None: ``tau_s``).
+        delay_s: Command delay: the velocity and yaw-rate targets act this long after the
+            autopilot received them (transport, estimator and inner-loop lag lumped; applied
+            by the vehicle, which keeps the history: this model is memoryless).
         max_accel_xy_m_s2: Largest horizontal acceleration (norm) the vehicle produces.
         max_accel_z_m_s2: Largest vertical acceleration, up or down.
         max_yaw_rate_rad_s: Largest yaw rate.
@@ -47,6 +53,8 @@ class DynamicsParams:
     """
 
     tau_s: float = 0.5
+    tau_z_s: float | None = None
+    delay_s: float = 0.0
     max_accel_xy_m_s2: float = 2.5
     max_accel_z_m_s2: float = 2.5
     max_yaw_rate_rad_s: float = math.radians(90.0)
@@ -60,6 +68,10 @@ class DynamicsParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"DynamicsParams.{name} must be finite and > 0, got {value}")
+        if self.tau_z_s is not None and not (math.isfinite(self.tau_z_s) and self.tau_z_s > 0.0):
+            raise ValueError(f"DynamicsParams.tau_z_s must be finite and > 0, got {self.tau_z_s}")
+        if not (math.isfinite(self.delay_s) and 0.0 <= self.delay_s <= 1.0):
+            raise ValueError(f"DynamicsParams.delay_s must be in [0, 1] s, got {self.delay_s}")
         if not (math.isfinite(self.yaw_tau_s) and self.yaw_tau_s >= 0.0):
             raise ValueError(
                 f"DynamicsParams.yaw_tau_s must be finite and >= 0, got {self.yaw_tau_s}"
@@ -147,6 +159,8 @@ def step(
     if demand.motors_on:
         target = _finite_or_zero(demand.vel_ned_m_s)
         accel = (target - vel) / params.tau_s
+        if params.tau_z_s is not None:
+            accel[2] = (target[2] - vel[2]) / params.tau_z_s
         accel_xy = clip_norm(accel[:2], params.max_accel_xy_m_s2)
         accel_z = float(np.clip(accel[2], -params.max_accel_z_m_s2, params.max_accel_z_m_s2))
         accel = np.array((accel_xy[0], accel_xy[1], accel_z))
@@ -211,3 +225,13 @@ def attitude_from_accel(
     pitch = -math.atan2(a_fwd, lift)
     roll = math.atan2(a_right * math.cos(pitch), lift)
     return roll, pitch
+
+
+#: Each personality's response, from the daemon's flight logs on the real SITLs fitted by
+#: ``companion identify`` (README, "Know the vehicle"): PX4 v1.16.2 SIH is slow horizontally
+#: (its default MPC_* jerk and acceleration limits) and quick vertically with little delay;
+#: ArduCopter SITL is quicker horizontally but answers later.
+PERSONALITY_DYNAMICS: dict[str, DynamicsParams] = {
+    "px4": DynamicsParams(tau_s=1.1, tau_z_s=0.21, delay_s=0.05),
+    "ardupilot": DynamicsParams(tau_s=0.5, tau_z_s=0.34, delay_s=0.18),
+}

@@ -17,7 +17,7 @@ import json
 import logging
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.geodesy import frame_of_autopilot
 from sitl_mock import streams, wire
 from sitl_mock.config import MockConfig
-from sitl_mock.dynamics import BodyState, step
+from sitl_mock.dynamics import BodyState, Demand, step
 from sitl_mock.faults import Direction, FaultConfig, FaultInjector
 from sitl_mock.flightstack import (
     FORCE_ARM_MAGIC,
@@ -132,6 +132,7 @@ class MockVehicle:
         self.streams = streams.StreamScheduler(rates)
         self._rng = np.random.default_rng(config.seed)
         self._gust = np.zeros(3)
+        self._demands: deque[tuple[float, Demand]] = deque()
         self._tx_faults = FaultInjector(config.faults, Direction.TX)
         self._rx_faults = FaultInjector(config.faults, Direction.RX)
         self._mav = mavlink.MAVLink(
@@ -420,10 +421,23 @@ class MockVehicle:
             except Exception:
                 self._log_bug("tick_errors", "physics tick failed; vehicle keeps running")
 
+    def _delayed(self, now_s: float, demand: Demand) -> Demand:
+        """The velocity and yaw-rate targets of ``delay_s`` ago (the motors switch at once)."""
+        delay = self.config.dynamics.delay_s
+        if delay <= 0.0:
+            return demand
+        queue = self._demands
+        queue.append((now_s, demand))
+        due = now_s - delay + 1e-9
+        while len(queue) > 1 and queue[1][0] <= due:
+            queue.popleft()
+        old = queue[0][1]
+        return Demand(old.vel_ned_m_s, old.yaw_rate_rad_s, demand.motors_on)
+
     def _tick(self) -> None:
         self._now_s += self._dt_s
         now = self._now_s
-        demand = self.stack.demand(now, self._truth)
+        demand = self._delayed(now, self.stack.demand(now, self._truth))
         wind = np.array(self.config.wind_ned_m_s, dtype=np.float64)
         if self.config.wind_gust_std_m_s > 0.0:
             # First-order (Gauss-Markov) gust with a 2 s correlation time.

@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Return the top-level parser with every subcommand registered."""
     # Imported here so `companion --help` stays cheap and each command owns its imports.
     import companion.cli.demo as demo_cmd
+    import companion.cli.identify as identify_cmd
     import companion.cli.plot as plot_cmd
     import companion.cli.run as run_cmd
     import companion.cli.sim as sim_cmd
@@ -34,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (sim_cmd, run_cmd, demo_cmd, plot_cmd, validate_cmd, status_cmd):
+    for module in (sim_cmd, run_cmd, demo_cmd, plot_cmd, identify_cmd, validate_cmd, status_cmd):
         module.register(sub)
     return parser
 

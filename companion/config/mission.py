@@ -28,6 +28,7 @@ from companion.control.keepin import KeepIn
 from companion.daemon.geometry import BoxFence, CylinderFence
 from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
+from companion.ident import IdentParams, ResponseModel
 from companion.loop import MAX_EARLY_FRACTION
 from companion.mavlink.url import LinkUrl, parse_url
 
@@ -224,6 +225,43 @@ class CylinderFenceConfig(Strict):
 GeofenceConfig = Annotated[BoxFenceConfig | CylinderFenceConfig, Field(discriminator="type")]
 
 
+class IdentificationConfig(Strict):
+    """Identification of the autopilot's velocity response in flight (`companion.ident`)."""
+
+    enabled: bool = Field(
+        default=True,
+        description=(
+            "fit tau and the command delay from the flight; once confident the safety filter "
+            "assumes the slower of the configured and the identified tau (never faster)"
+        ),
+    )
+    predict_delay: bool = Field(
+        default=True, description="predict the state forward by the identified command delay"
+    )
+    warn_ratio: float = Field(
+        default=1.5,
+        ge=1.0,
+        le=10.0,
+        description="warn once when the identified tau exceeds this times the configured",
+    )
+    max_delay_s: float = Field(default=0.4, ge=0.0, le=1.0, description="largest delay fitted")
+    memory_s: PositiveFloat = Field(
+        default=60.0, le=3600.0, description="half-life of the fit, in seconds of excited flight"
+    )
+
+    def build(self, configured_tau_s: float) -> ResponseModel:
+        """The daemon's `ResponseModel` for a filter configured with ``configured_tau_s``."""
+        block = IdentParams().block_s
+        params = IdentParams(max_delay_s=self.max_delay_s, memory_blocks=self.memory_s / block)
+        return ResponseModel(
+            configured_tau_s,
+            params,
+            predict_delay=self.predict_delay,
+            warn_ratio=self.warn_ratio,
+            enabled=self.enabled,
+        )
+
+
 class VehicleConfig(Strict):
     """The vehicle's own keep-in limits."""
 
@@ -255,6 +293,7 @@ class MissionConfig(Strict):
     limits: LimitsConfig | None = None
     vehicle_radius_m: float | None = Field(default=None, ge=0.0, le=10.0)
     vehicle: VehicleConfig = VehicleConfig()
+    identification: IdentificationConfig = IdentificationConfig()
     engagement: Literal["wait", "auto"] = "wait"
     takeoff_height_m: PositiveFloat = Field(default=2.5, le=500.0)
     goals: list[GoalEntry] = Field(default_factory=list, max_length=1000)

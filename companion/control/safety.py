@@ -31,7 +31,7 @@ functions in Python after any other law.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Generic, TypeVar
 
 import numpy as np
@@ -349,3 +349,28 @@ class SafetyFilter(Generic[M]):
             ),
             new_memory,
         )
+
+
+def filter_tau_s(law: object) -> float | None:
+    """The time constant the law's lag-aware filter assumes (None: the law has no filter)."""
+    if isinstance(law, DefaultLaw):
+        tau = law.safety.tau_s
+        return law.limits.tau_s if tau is None else tau
+    if isinstance(law, SafetyFilter):
+        tau = law.params.tau_s
+        return law.limits.tau_s if tau is None else tau
+    return None
+
+
+def set_filter_tau(law: object, tau_s: float) -> bool:
+    """Make the law's lag-aware filter assume ``tau_s`` (identification); False: no filter.
+
+    Only the filter's model changes (``SafetyParams.tau_s``); the law and its limits do not.
+    """
+    if isinstance(law, DefaultLaw):
+        law.safety = replace(law.safety, tau_s=tau_s)
+        return True
+    if isinstance(law, SafetyFilter):
+        law.params = replace(law.params, tau_s=tau_s)
+        return True
+    return False

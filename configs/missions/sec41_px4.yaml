@@ -41,6 +41,15 @@ failsafe:
 # (controller.safety.keep_in_margin_m); the geofence failsafe acts only if the vehicle leaves it.
 geofence: {type: cylinder, center_ne_m: [0, 0], radius_m: 30, min_height_m: -1, max_height_m: 20}
 vehicle: {min_height_m: 1.0}        # lowest height above home the law flies (default 1 m)
+# The autopilot's velocity response (tau, command delay), fitted in flight. Until the fit is
+# confident the safety filter assumes the scenario's limits.tau_s; then the slower of that and
+# the identified tau (never faster). `companion identify LOG` fits a flight log offline.
+identification:
+  enabled: true
+  predict_delay: true               # the law sees the state the delay from now
+  warn_ratio: 1.5                   # warn once when the vehicle is 1.5x slower than configured
+  max_delay_s: 0.4
+  memory_s: 60                      # half-life, in seconds of flight with speed changes
 flight_log: out/sec41_px4.csv       # the whole run, tick by tick (null on a board: use flight_logs)
 flight_logs:                        # one CSV per flight (arming to disarming), oldest deleted
   dir: null                         # null: $LOGS_DIRECTORY under systemd, else off

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -141,3 +142,26 @@ def test_any_demand_keeps_the_state_finite_and_within_limits(
         assert state.pos_ned_m[2] <= 0.0
         if on:
             assert np.linalg.norm(state.accel_ned_m_s2[:2]) <= params.max_accel_xy_m_s2 + 1e-9
+
+
+def test_the_vertical_time_constant_can_differ_from_the_horizontal() -> None:
+    params = DynamicsParams(tau_s=1.0, tau_z_s=0.2, max_accel_xy_m_s2=100.0, max_accel_z_m_s2=100.0)
+    state = BodyState.resting(np.array([0.0, 0.0, -5.0]))
+    state = replace(state, on_ground=False)
+    demand = Demand(np.array([1.0, 0.0, 1.0]), 0.0, True)
+    for _ in range(20):  # 0.2 s
+        state = step(state, demand, params, 0.01)
+    vn, _, vd = state.vel_ned_m_s
+    assert vn == pytest.approx(1.0 - math.exp(-0.2), abs=0.02)
+    assert vd == pytest.approx(1.0 - math.exp(-1.0), abs=0.03)
+
+
+def test_each_personality_has_its_own_response_unless_one_is_given() -> None:
+    from sitl_mock.config import MockConfig
+
+    px4, ap = MockConfig(autopilot="px4").dynamics, MockConfig(autopilot="ardupilot").dynamics
+    assert (px4.tau_s, px4.tau_z_s, px4.delay_s) == (1.1, 0.21, 0.05)
+    assert (ap.tau_s, ap.tau_z_s, ap.delay_s) == (0.5, 0.34, 0.18)
+    assert MockConfig(autopilot="px4", dynamics=DynamicsParams(tau_s=0.7)).dynamics.tau_s == 0.7
+    with pytest.raises(ValueError, match="delay_s"):
+        DynamicsParams(delay_s=-0.1)
