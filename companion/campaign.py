@@ -45,7 +45,9 @@ import numpy as np
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.keepin import KeepIn, Plane
 from companion.control.registry import build_law
+from companion.control.safety import set_filter_tau
 from companion.escape import escape_oracle
+from companion.ident import ResponseModel
 from companion.scenario import Circle, Linear, Motion, ScriptedObstacle, Static, obstacles_at
 from companion.sim import KinematicPlant, LaggedPlant, Plant, SimConfig, SimSummary, simulate
 from companion.types import ControlOutput, FloatArray, Goal, Obstacles, VehicleState, vec3
@@ -65,6 +67,19 @@ PLANTS: dict[str, Plant] = {
     "lagged_slow": LaggedPlant(
         tau_s=0.6, max_accel_m_s2=2.0, max_speed_m_s=3.0, max_yaw_rate_rad_s=1.5
     ),
+    # Issue 17: autopilots slower horizontally than the filter's 0.4 s, with a command delay
+    # (PX4 SIH ~1-1.5 s, ArduCopter ~0.5 s and ~0.15-0.2 s delay), vertical 0.3 s.
+    **{
+        f"tau{round(10 * tau):02d}_d015": LaggedPlant(
+            tau_s=tau,
+            max_accel_m_s2=3.0,
+            max_speed_m_s=3.0,
+            max_yaw_rate_rad_s=1.5,
+            tau_v_s=0.3,
+            delay_s=0.15,
+        )
+        for tau in (0.4, 1.0, 1.5)
+    },
 }
 
 
@@ -380,6 +395,10 @@ class Stats:
 #: A campaign-only name: the default law without its keep-in terms, flown among the same limits
 #: (which the simulation still measures). Shows what the keep-in rows of the filter do.
 NO_KEEP_IN = "default_no_keep_in"
+IDENTIFYING = "default_ident"
+"""The default law flying with identification (`companion.ident`), as the daemon does."""
+TOLD_TRUTH = "default_truth"
+"""The default law told the plant's horizontal tau and its delay (the best case)."""
 
 
 def sim_config(
@@ -440,8 +459,17 @@ def run_one(
         clock: If given (e.g. ``time.perf_counter``), each control step is timed on it.
         classify: Run the escape oracle on a collision (`Outcome.avoidable`).
     """
+    response: ResponseModel | None = None
     if law == NO_KEEP_IN:
         control: ControlLaw[Any] = build_law("default", CAMPAIGN_LIMITS)
+    elif law in (IDENTIFYING, TOLD_TRUTH):
+        control = build_law("default", CAMPAIGN_LIMITS, keep_in=scenario.keep_in)
+        model = PLANTS[plant]
+        if law == IDENTIFYING:
+            response = ResponseModel(CAMPAIGN_LIMITS.tau_s)
+        elif isinstance(model, LaggedPlant):
+            response = ResponseModel.known(model.tau_s, model.delay_s, tau_v_s=model.tau_v_s)
+            set_filter_tau(control, model.tau_s)
     else:
         control = build_law(law, CAMPAIGN_LIMITS, keep_in=scenario.keep_in)
     timed = _Timed(control, clock) if clock is not None else None
@@ -451,6 +479,7 @@ def run_one(
         scenario.goal,
         scenario.obstacles,
         sim_config(plant, max_duration_s, scenario.keep_in),
+        response=response,
     )
     avoidable = None
     if classify and result.summary.collisions > 0:

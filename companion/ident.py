@@ -467,7 +467,8 @@ class ResponseModel:
         predict_delay: Use the identified delay in `predict`.
         warn_ratio: `warning` is set once when an identified tau exceeds this times the
             configured one.
-        enabled: False: observe nothing, the model stays the configured one.
+        enabled: False: identify nothing, the model stays the configured one (`known`: a
+            given one).
     """
 
     def __init__(
@@ -501,9 +502,8 @@ class ResponseModel:
         followed: bool,
     ) -> None:
         """Fold in one tick (see `ResponseIdentifier.update`); remember the command sent."""
-        if not self.enabled:
-            return
-        self.identifier.update(t_s, cmd_vel_ned_m_s, vel_ned_m_s, followed)
+        if self.enabled:
+            self.identifier.update(t_s, cmd_vel_ned_m_s, vel_ned_m_s, followed)
         if cmd_vel_ned_m_s is None or not followed:
             # Nothing of ours is being flown: the predictor has no commands to replay.
             self._hist_t.clear()
@@ -519,6 +519,17 @@ class ResponseModel:
             k = bisect.bisect_left(self._hist_t, t_s - horizon) - 1
             if k > 0:
                 del self._hist_t[:k], self._hist_u[:k]
+
+    @classmethod
+    def known(cls, tau_s: float, delay_s: float, *, tau_v_s: float | None = None) -> ResponseModel:
+        """A model told the truth (the campaign's rows): nothing identified.
+
+        The filter assumes ``tau_s``; the state is predicted over ``delay_s``.
+        """
+        model = cls(tau_s, enabled=False)
+        tau_v = tau_s if tau_v_s is None else tau_v_s
+        model.model = FilterModel(tau_s, delay_s, tau_s, tau_v, delay_s)
+        return model
 
     def refresh(self) -> FilterModel:
         """Re-fit and apply the policy; returns (and keeps) the current `FilterModel`."""

@@ -13,7 +13,14 @@ Plants:
     * `LaggedPlant`: an autopilot's velocity loop, d(vel)/dt = (u - vel)/tau with |d(vel)/dt|
       <= a_max, the setpoint clipped to the vehicle's speed and yaw-rate limits. For a held u the
       error u - vel keeps its direction, so the solution is piecewise closed form: constant
-      acceleration a_max while |u - vel| > a_max tau, then the first-order exponential.
+      acceleration a_max while |u - vel| > a_max tau, then the first-order exponential. With a
+      vertical time constant of its own (``tau_v_s``) the horizontal and vertical responses
+      are integrated apart (each acceleration-limited on its own), and with ``delay_s`` the
+      plant flies the command sent that long before (rounded to the integration step).
+
+Identification: ``simulate(..., response=ResponseModel(...))`` runs the daemon's own loop of
+`companion.ident`: the law sees the state predicted over the model's delay, every tick feeds
+the identifier, and once a second the filter's tau is re-applied, as in the daemon.
 
 Entry point: `simulate(law, start, goal, obstacles, config) -> SimResult`.
 """
@@ -21,6 +28,7 @@ Entry point: `simulate(law, start, goal, obstacles, config) -> SimResult`.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +37,9 @@ import numpy as np
 
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.keepin import KeepIn
+from companion.control.safety import set_filter_tau
 from companion.frames import wrap_pi
+from companion.ident import ResponseModel
 from companion.scenario import ScriptedObstacle
 from companion.types import FloatArray, Goal, Obstacles, VehicleState
 
@@ -49,20 +59,28 @@ class LaggedPlant:
     """First-order velocity response with an acceleration limit (a multirotor autopilot).
 
     Attributes:
-        tau_s: Velocity time constant, s (> 0).
+        tau_s: Velocity time constant, s (> 0): horizontal, and vertical unless ``tau_v_s``.
         max_accel_m_s2: Acceleration limit, m/s^2 (> 0; inf for none).
         max_speed_m_s: The autopilot clips the velocity setpoint to this speed.
         max_yaw_rate_rad_s: The autopilot clips the yaw-rate setpoint to this rate.
+        tau_v_s: Vertical time constant (None: ``tau_s``, one 3D response).
+        delay_s: Command delay, s (>= 0).
     """
 
     tau_s: float = 0.4
     max_accel_m_s2: float = 3.0
     max_speed_m_s: float = 3.0
     max_yaw_rate_rad_s: float = 1.5
+    tau_v_s: float | None = None
+    delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.tau_s > 0.0 and self.max_accel_m_s2 > 0.0):
             raise ValueError("LaggedPlant needs tau_s > 0 and max_accel_m_s2 > 0")
+        if self.tau_v_s is not None and not self.tau_v_s > 0.0:
+            raise ValueError("LaggedPlant needs tau_v_s > 0")
+        if not (math.isfinite(self.delay_s) and self.delay_s >= 0.0):
+            raise ValueError("LaggedPlant needs a finite delay_s >= 0")
 
     @property
     def name(self) -> str:
@@ -242,6 +260,28 @@ def lag_step(
     return [px, py, pz], [vx, vy, vz]
 
 
+def lag_step_split(
+    pos: list[float],
+    vel: list[float],
+    u: list[float],
+    h_s: float,
+    *,
+    tau_h_s: float,
+    tau_v_s: float,
+    max_accel_m_s2: float,
+) -> tuple[list[float], list[float]]:
+    """`lag_step` with horizontal and vertical responses of their own (each exact, each limited).
+
+    Each call of `lag_step` sees an error in its own axes only (the other axes' command is
+    their current velocity, which it then keeps), so the two are exact and independent.
+    """
+    ph, vh = lag_step(pos, vel, [u[0], u[1], vel[2]], h_s, tau_s=tau_h_s,
+                      max_accel_m_s2=max_accel_m_s2)  # fmt: skip
+    pv, vv = lag_step(pos, vel, [vel[0], vel[1], u[2]], h_s, tau_s=tau_v_s,
+                      max_accel_m_s2=max_accel_m_s2)  # fmt: skip
+    return [ph[0], ph[1], pv[2]], [vh[0], vh[1], vv[2]]
+
+
 def _obstacle_states(
     scripted: Sequence[ScriptedObstacle], t_s: float
 ) -> tuple[list[list[float]], list[list[float]]]:
@@ -266,6 +306,8 @@ def simulate(
     goal: Goal,
     obstacles: Sequence[ScriptedObstacle],
     config: SimConfig | None = None,
+    *,
+    response: ResponseModel | None = None,
 ) -> SimResult:
     """Fly ``law`` from ``start`` to ``goal`` among scripted obstacles.
 
@@ -275,6 +317,8 @@ def simulate(
         goal: Goal position and yaw.
         obstacles: Scripted spherical obstacles (closed-form motion of time).
         config: Plant, rates and stop conditions (defaults: `SimConfig()`).
+        response: Fly with identification (a fresh model per flight, configured with the
+            law's filter tau); None: the law as built.
 
     Returns:
         The summary and, if ``config.record``, the time series at control ticks.
@@ -350,12 +394,18 @@ def simulate(
     t = 0.0
     k = 0
     stop_at = math.inf
+    sent: deque[tuple[float, list[float]]] = deque()
+    start_u = list(vel)
+    ident_every = max(1, round(cfg.control_rate_hz))  # re-fit once a second, as the daemon
+    applied_tau = response.model.tau_s if response is not None else math.nan
     while k < n_ticks_max and t < stop_at - 1e-9:
         if m:
             obs = Obstacles(np.array(obst_pos), np.array(obst_vel), radius_arr, ids)
         else:
             obs = Obstacles.empty()
         state = VehicleState(np.array(pos), np.array(vel), yaw)
+        if response is not None:
+            state, obs = response.predict(state, obs, t)
         out, memory = law.step(memory, state, obs, goal, dt)
         u = out.command.vel_ned_m_s.tolist()
         r = float(out.command.yaw_rate_rad_s)
@@ -395,12 +445,33 @@ def simulate(
                 u = [x * plant.max_speed_m_s / us for x in u]
             r = max(-plant.max_yaw_rate_rad_s, min(plant.max_yaw_rate_rad_s, r))
         max_rate = max(max_rate, abs(r))
+        if response is not None:
+            response.observe(t, u, vel, True)
+            if k % ident_every == 0:
+                tau = response.refresh().tau_s
+                if abs(tau - applied_tau) > 0.02 * applied_tau:
+                    set_filter_tau(law, tau)
+                    applied_tau = tau
+        sent.append((t, u))
         for j in range(cfg.substeps):
             if lagged:
                 assert isinstance(plant, LaggedPlant)
-                pos, vel = lag_step(
-                    pos, vel, u, h, tau_s=plant.tau_s, max_accel_m_s2=plant.max_accel_m_s2
-                )
+                ua = u
+                if plant.delay_s > 0.0:
+                    # The command sent delay_s before this step started (hover before any).
+                    due = k * dt + j * h - plant.delay_s + 1e-9
+                    while len(sent) > 1 and sent[1][0] <= due:
+                        sent.popleft()
+                    ua = sent[0][1] if sent[0][0] <= due else start_u
+                if plant.tau_v_s is None:
+                    pos, vel = lag_step(
+                        pos, vel, ua, h, tau_s=plant.tau_s, max_accel_m_s2=plant.max_accel_m_s2
+                    )
+                else:
+                    pos, vel = lag_step_split(
+                        pos, vel, ua, h, tau_h_s=plant.tau_s, tau_v_s=plant.tau_v_s,
+                        max_accel_m_s2=plant.max_accel_m_s2,
+                    )  # fmt: skip
             else:
                 pos = [pos[0] + u[0] * h, pos[1] + u[1] * h, pos[2] + u[2] * h]
                 vel = u

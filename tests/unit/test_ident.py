@@ -267,3 +267,14 @@ def test_a_disabled_model_stays_configured() -> None:
         model.observe(t, u, v, True)
     assert model.refresh().tau_s == 0.4
     assert model.identifier.blocks_used == 0
+
+
+def test_a_known_model_predicts_over_its_delay_without_identifying() -> None:
+    model = ResponseModel.known(1.0, 0.1)
+    for k in range(20):
+        model.observe(k * DT, (1.0, 0.0, 0.0), (1.0, 0.0, 0.0), True)
+    ahead, _ = model.predict(
+        VehicleState(np.zeros(3), np.array([1.0, 0, 0]), 0.0), Obstacles.empty(), 19 * DT
+    )
+    assert ahead.pos_ned_m[0] == pytest.approx(0.1)
+    assert model.refresh().tau_s == 1.0 and model.identifier.blocks_used == 0
