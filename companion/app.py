@@ -482,7 +482,9 @@ class Daemon:
         if self.memory.state in (State.NAVIGATING, State.HOLDING) and vstate and goal is not None:
             # The command takes effect after the autopilot's delay: the law sees that instant.
             ahead, obstacles_ahead = self.response.predict(vstate, snap.obstacles, now)
-            output, finite = self._control(ahead, obstacles_ahead, goal)
+            # ...and its goal term the point the vehicle coasts to (no overshoot, no ringing).
+            law_goal = self.response.lead_goal(goal, ahead)
+            output, finite = self._control(ahead, obstacles_ahead, law_goal)
 
         dist = (
             math.dist(pos.tolist(), goal.pos_ned_m.tolist())

@@ -54,7 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.types import FloatArray, Obstacles, VehicleState
+from companion.types import FloatArray, Goal, Obstacles, VehicleState
 
 Vec = Sequence[float] | FloatArray
 """A 3-vector: a sequence or an array."""
@@ -467,6 +467,7 @@ class ResponseModel:
         predict_delay: Use the identified delay in `predict`.
         warn_ratio: `warning` is set once when an identified tau exceeds this times the
             configured one.
+        lead_goal: `lead_goal` moves the goal (else it returns it unchanged).
         enabled: False: identify nothing, the model stays the configured one (`known`: a
             given one).
     """
@@ -479,6 +480,7 @@ class ResponseModel:
         predict_delay: bool = True,
         warn_ratio: float = 1.5,
         enabled: bool = True,
+        lead_goal: bool = True,
     ) -> None:
         if not (math.isfinite(configured_tau_s) and configured_tau_s >= 0.0):
             raise ValueError(f"configured_tau_s must be finite and >= 0, got {configured_tau_s!r}")
@@ -487,6 +489,7 @@ class ResponseModel:
         self.predict_delay = predict_delay
         self.warn_ratio = warn_ratio
         self.enabled = enabled
+        self.lead = lead_goal
         self.model = FilterModel(configured_tau_s)
         self.warning: str | None = None
         """Set once (by `refresh`) when the response is much slower than configured."""
@@ -561,6 +564,27 @@ class ResponseModel:
                 f"the safety filter now assumes {self.model.tau_s:.2f} s (set limits.tau_s)"
             )
         return self.model
+
+    def lead_goal(self, goal: Goal, state: VehicleState) -> Goal:
+        """``goal`` moved back by the identified lag times the velocity (per axis group).
+
+        A law designed for a vehicle that meets its command at once (the holonomic BLF: its
+        hold is u = -k (p - g)) flown on a first-order lag tau rings: tau s^2 + s + k, damping
+        1 / (2 sqrt(k tau)), 0.41 at k = 1.33 /s and tau = 1.1 s (the PX4 goal overshoot).
+        Seeing the goal at g - tau v, the law's goal term acts on p + tau v - g, the point the
+        vehicle coasts to, which gives tau s^2 + (1 + k tau) s + k: damping >= 1 for every k
+        and tau. Unchanged until a group is identified (confidently) or with no velocity.
+        """
+        m = self.model
+        if not self.lead:
+            return goal
+        tau_h = m.tau_h_s if math.isfinite(m.tau_h_s) else 0.0
+        tau_v = m.tau_v_s if math.isfinite(m.tau_v_s) else 0.0
+        if tau_h == 0.0 and tau_v == 0.0:
+            return goal
+        v = state.vel_ned_m_s
+        shift = np.array((tau_h * float(v[0]), tau_h * float(v[1]), tau_v * float(v[2])))
+        return Goal(goal.pos_ned_m - shift, goal.yaw_rad)
 
     def predict(
         self, state: VehicleState, obstacles: Obstacles, t_s: float

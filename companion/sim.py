@@ -20,7 +20,8 @@ Plants:
 
 Identification: ``simulate(..., response=ResponseModel(...))`` runs the daemon's own loop of
 `companion.ident`: the law sees the state predicted over the model's delay, every tick feeds
-the identifier, and once a second the filter's tau is re-applied, as in the daemon.
+the identifier, once a second the filter's tau is re-applied, and the law's goal is led by the
+identified lag (`ResponseModel.lead_goal`), as in the daemon.
 
 Entry point: `simulate(law, start, goal, obstacles, config) -> SimResult`.
 """
@@ -404,9 +405,11 @@ def simulate(
         else:
             obs = Obstacles.empty()
         state = VehicleState(np.array(pos), np.array(vel), yaw)
+        law_goal = goal
         if response is not None:
             state, obs = response.predict(state, obs, t)
-        out, memory = law.step(memory, state, obs, goal, dt)
+            law_goal = response.lead_goal(goal, state)
+        out, memory = law.step(memory, state, obs, law_goal, dt)
         u = out.command.vel_ned_m_s.tolist()
         r = float(out.command.yaw_rate_rad_s)
         if cfg.record:

@@ -238,6 +238,13 @@ class IdentificationConfig(Strict):
     predict_delay: bool = Field(
         default=True, description="predict the state forward by the identified command delay"
     )
+    lead_goal: bool = Field(
+        default=True,
+        description=(
+            "once identified, the law sees the goal moved back by tau times the velocity: its "
+            "goal term acts on where the vehicle coasts to (no overshoot or ringing at the goal)"
+        ),
+    )
     warn_ratio: float = Field(
         default=1.5,
         ge=1.0,
@@ -259,6 +266,7 @@ class IdentificationConfig(Strict):
             predict_delay=self.predict_delay,
             warn_ratio=self.warn_ratio,
             enabled=self.enabled,
+            lead_goal=self.lead_goal,
         )
 
 

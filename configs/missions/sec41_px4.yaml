@@ -47,6 +47,7 @@ vehicle: {min_height_m: 1.0}        # lowest height above home the law flies (de
 identification:
   enabled: true
   predict_delay: true               # the law sees the state the delay from now
+  lead_goal: true                   # ...and the goal led by tau x velocity (no goal overshoot)
   warn_ratio: 1.5                   # warn once when the vehicle is 1.5x slower than configured
   max_delay_s: 0.4
   memory_s: 60                      # half-life, in seconds of flight with speed changes
