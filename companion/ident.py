@@ -573,15 +573,13 @@ class ResponseModel:
         1 / (2 sqrt(k tau)), 0.41 at k = 1.33 /s and tau = 1.1 s (the PX4 goal overshoot).
         Seeing the goal at g - tau v, the law's goal term acts on p + tau v - g, the point the
         vehicle coasts to, which gives tau s^2 + (1 + k tau) s + k: damping >= 1 for every k
-        and tau. Unchanged until a group is identified (confidently) or with no velocity.
+        and tau. Each group's identified tau once confident, the configured one until then.
         """
         m = self.model
         if not self.lead:
             return goal
-        tau_h = m.tau_h_s if math.isfinite(m.tau_h_s) else 0.0
-        tau_v = m.tau_v_s if math.isfinite(m.tau_v_s) else 0.0
-        if tau_h == 0.0 and tau_v == 0.0:
-            return goal
+        tau_h = m.tau_h_s if math.isfinite(m.tau_h_s) else self.configured_tau_s
+        tau_v = m.tau_v_s if math.isfinite(m.tau_v_s) else self.configured_tau_s
         v = state.vel_ned_m_s
         shift = np.array((tau_h * float(v[0]), tau_h * float(v[1]), tau_v * float(v[2])))
         return Goal(goal.pos_ned_m - shift, goal.yaw_rad)

@@ -67,3 +67,25 @@ def test_the_campaign_flies_every_issue_17_row(law: str) -> None:
     plant = campaign.PLANTS["tau15_d015"]
     assert isinstance(plant, LaggedPlant)
     assert (plant.tau_s, plant.tau_v_s, plant.delay_s) == (1.5, 0.3, 0.15)
+
+
+@pytest.mark.parametrize("tau", [0.5, 1.1, 1.5])
+def test_leading_the_goal_by_the_lag_removes_the_overshoot_at_the_goal(tau: float) -> None:
+    """PX4 SITL overshot the goal by 0.7 m and held 0.3-0.6 m off it; the same on this plant."""
+
+    def fly(response: ResponseModel | None) -> tuple[float, float]:
+        law = build_law("default", VehicleLimits())
+        plant = LaggedPlant(tau_s=tau, tau_v_s=0.21, delay_s=0.05, max_accel_m_s2=2.5)
+        cfg = SimConfig(plant=plant, max_duration_s=40.0, hold_s=15.0, arrive_tolerance_m=0.3,
+                        arrive_speed_m_s=10.0)  # fmt: skip
+        start = VehicleState(vec3(0, 0, -3), vec3(0, 0, 0), 0.0)
+        res = simulate(law, start, Goal(vec3(8, 0, -3)), [], cfg, response=response)
+        assert res.series is not None and res.summary.time_to_goal_s is not None
+        late = res.series.t_s >= res.summary.time_to_goal_s + 2.0
+        err = np.linalg.norm(res.series.pos_ned_m - [8.0, 0.0, -3.0], axis=1)
+        return float(np.max(res.series.pos_ned_m[:, 0]) - 8.0), float(np.max(err[late]))
+
+    overshoot, hold = fly(None)
+    assert overshoot > 0.15 and hold > 0.05  # the law on its own rings on this lag
+    overshoot, hold = fly(ResponseModel(0.4))  # identifying, configured 0.4 s
+    assert overshoot < 0.05 and hold < 0.1
