@@ -73,6 +73,15 @@ def format_status(status: dict[str, Any], source: str) -> str:
                      f"{'fresh' if s.get('obstacles_fresh') else 'STALE'})")  # fmt: skip
     elif "obstacles" in s:
         lines.append(f"  no obstacles ({'fresh' if s.get('obstacles_fresh') else 'STALE'})")
+    if "filter_tau_s" in s:
+        ident = (s.get("ident_tau_h_s"), s.get("ident_tau_v_s"), s.get("ident_delay_s"))
+        fitted = (
+            f"identified tau {_num(ident[0])} s horizontal, {_num(ident[1])} s vertical, "
+            f"delay {_num(ident[2])} s"
+            if any(v is not None for v in ident)
+            else "not identified yet"
+        )
+        lines.append(f"  filter tau {_num(s['filter_tau_s'])} s ({fitted})")
     age = status.get("age_s")
     lines.append(f"  (via {source}" + (f", {_num(age)} s old)" if age is not None else ")"))
     return "\n".join(lines)

@@ -111,3 +111,16 @@ def test_a_bad_identification_setting_names_its_field() -> None:
     )
     model = m.config.identification.build(0.4)
     assert not model.enabled and model.configured_tau_s == 0.4
+
+
+def test_companion_status_shows_the_filter_model_and_what_was_identified() -> None:
+    from companion.cli.status import format_status
+
+    summary = {"state": "navigating", "mode": "OFFBOARD", "filter_tau_s": 1.09,
+               "ident_tau_h_s": 1.09, "ident_tau_v_s": None, "ident_delay_s": 0.06}  # fmt: skip
+    text = format_status({"vehicle_id": "uav1", "summary": summary}, "socket")
+    assert (
+        "filter tau 1.09 s (identified tau 1.09 s horizontal, - s vertical, delay 0.06 s)" in text
+    )
+    summary.update(ident_tau_h_s=None, ident_delay_s=None, filter_tau_s=0.4)
+    assert "filter tau 0.40 s (not identified yet)" in format_status({"summary": summary}, "x")
