@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.control.base import check_params
 from companion.types import FloatArray, Goal, Obstacles, VehicleState
 
 Vec = Sequence[float] | FloatArray
@@ -100,13 +101,12 @@ class IdentParams:
     guard_bins: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("block_s", "delay_step_s", "memory_blocks", "min_error_m_s", "max_rel_se",
-                     "tau_min_s", "bin_first_m_s"):  # fmt: skip
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"IdentParams.{name} must be finite and > 0, got {value!r}")
-        if not (math.isfinite(self.max_delay_s) and self.max_delay_s >= 0.0):
-            raise ValueError("IdentParams.max_delay_s must be finite and >= 0")
+        check_params(
+            self,
+            positive=("block_s", "delay_step_s", "memory_blocks", "min_error_m_s", "max_rel_se",
+                      "tau_min_s", "bin_first_m_s"),
+            non_negative=("max_delay_s",),
+        )  # fmt: skip
         if not self.tau_max_s > self.tau_min_s:
             raise ValueError("IdentParams.tau_max_s must exceed tau_min_s")
         if self.bin_ratio <= 1.0 or self.bins < 2 or self.min_blocks < 2:
