@@ -89,3 +89,18 @@ def test_leading_the_goal_by_the_lag_removes_the_overshoot_at_the_goal(tau: floa
     assert overshoot > 0.15 and hold > 0.05  # the law on its own rings on this lag
     overshoot, hold = fly(ResponseModel(0.4))  # identifying, configured 0.4 s
     assert overshoot < 0.05 and hold < 0.1
+
+
+@pytest.mark.campaign
+def test_identifying_flies_a_slow_delayed_plant_without_collision_where_assuming_0_4_collides() -> (
+    None
+):
+    """The campaign's issue-17 rows on their first 30 scenarios (bench: 0/500 against 68/500)."""
+    scenarios = [campaign.generate_scenario(0, i) for i in range(30)]
+    collided = {
+        law: [i for i, sc in enumerate(scenarios)
+              if campaign.run_one(sc, law, "tau15_d015").summary.collisions]
+        for law in ("default", campaign.IDENTIFYING)
+    }  # fmt: skip
+    assert collided[campaign.IDENTIFYING] == []
+    assert len(collided["default"]) >= 3  # the rows keep their teeth
