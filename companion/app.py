@@ -38,6 +38,7 @@ import numpy as np
 from companion.config.mission import Mission
 from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
+from companion.control.holonomic import HolonomicMemory
 from companion.control.safety import filter_tau_s, set_filter_tau
 from companion.daemon.geometry import (
     Geodetic,
@@ -742,10 +743,19 @@ class Daemon:
     def _control(
         self, vstate: VehicleState, obstacles: Obstacles, goal: Goal
     ) -> tuple[ControlOutput | None, bool]:
+        law_memory = self._law_memory
+        if (
+            self.memory.state == State.HOLDING
+            and isinstance(law_memory, HolonomicMemory)
+            and not law_memory.captured
+        ):
+            # Holding: the nose stays on the goal yaw however far the vehicle drifts. Released
+            # (0.3 m) the law would steer the nose along its command, and on PX4 SIH that swung
+            # the yaw at 1.4 rad/s round a 0.5 m hold circle, which the yawing made worse. The
+            # velocity law is the same in both phases.
+            law_memory = HolonomicMemory(captured=True)
         try:
-            output, memory = self.law.step(
-                self._law_memory, vstate, obstacles, goal, self.loop.period_s
-            )
+            output, memory = self.law.step(law_memory, vstate, obstacles, goal, self.loop.period_s)
         except Exception:
             logger.exception("control law %s raised; treating its output as invalid", self.law.name)
             return None, False

@@ -382,12 +382,14 @@ class ResponseIdentifier:
         # A plateau must carry a few blocks, be positive and lie clearly below the line at its
         # lower edge (a_max < 0.8 theta e_edge), and the linear part must carry enough blocks.
         edges = np.concatenate([[0.0], self._edges, [math.inf]])  # lower edge of bin k
+        with np.errstate(invalid="ignore"):  # inf edge x theta 0 -> nan: not ok, as meant
+            below_line = accel < 0.8 * theta * edges[None, :]
         ok = (
             (post[:, :, _W] >= 5.0)
             & (pre[:, :, _W] >= 3.0)
             & (accel > 0.0)
             & (theta > 0.0)
-            & (accel < 0.8 * theta * edges[None, :])
+            & below_line
         )
         ok[:, k_all] = True  # no plateau at all
         # The plateau must beat the pure line clearly (one more parameter).

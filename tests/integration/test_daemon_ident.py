@@ -7,16 +7,22 @@ mock was given for the fit: `companion identify` on the flight log must find the
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
+import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
+from flying import flight, until
 
 from companion.cli.demo import run_demo
+from companion.daemon.machine import State
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -56,3 +62,43 @@ def test_a_slow_vehicle_is_identified_in_flight_and_the_filter_flies_on_it(
     assert fit["horizontal"]["tau_s"] == pytest.approx(1.5, rel=0.15)
     assert fit["delay_s"] == pytest.approx(0.15, abs=0.05)
     assert fit["suggested"]["limits.tau_s"] >= 1.3
+
+
+GOAL = (-3.0, 2.0, -8.0)  # 8 m east of paper_sec41's start, at its height
+
+
+async def fly_leg_and_hold(lead_goal: bool) -> tuple[float, float, Any]:
+    """The PX4 personality (tau 1.1 s) flies 8 m east and holds 8 s: (overshoot, hold error)."""
+    mission = {
+        "goals": [{"pos_ned_m": list(GOAL), "tolerance_m": 0.3}],
+        "identification": {"lead_goal": lead_goal},
+    }
+    async with flight("px4", "paper_sec41", mission=mission) as (vehicle, daemon):
+        trace: list[tuple[float, np.ndarray]] = []
+
+        async def sample(seconds: float) -> None:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                trace.append((time.monotonic(), vehicle.truth().pos_ned_m.copy()))
+                await asyncio.sleep(0.05)
+
+        sampler = asyncio.create_task(sample(60.0))
+        try:
+            await until(lambda: daemon.memory.state == State.HOLDING, 45.0, "arrival")
+            t_arr = time.monotonic()
+            await asyncio.sleep(8.0)
+        finally:
+            sampler.cancel()
+        model = daemon.response.model
+    past = max(float(p[1]) - GOAL[1] for _, p in trace)  # beyond the goal along the leg
+    hold = max(math.dist(p.tolist(), GOAL) for t, p in trace if t >= t_arr + 2.0)
+    return past, hold, model
+
+
+@pytest.mark.asyncio
+async def test_the_px4_personality_arrives_without_overshoot_and_holds_the_goal() -> None:
+    """PX4 SITL overshot by 0.7 m and held 0.3-0.6 m off; the lag-led goal removes both."""
+    past, hold, model = await fly_leg_and_hold(lead_goal=True)
+    assert past < 0.15, f"overshot the goal by {past:.2f} m"
+    assert hold < 0.15, f"held {hold:.2f} m off the goal"
+    assert model.tau_h_s == pytest.approx(1.1, rel=0.15)
