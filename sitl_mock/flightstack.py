@@ -184,6 +184,11 @@ class StackConfig:
         offboard_min_stream_s: PX4 only: how long a setpoint stream must have run before
             OFFBOARD is accepted (0: one recent setpoint is enough, as in PX4 1.14+).
         pos_gain_per_s: Gain of the position-hold loop.
+        pos_lead_s: The position loops act on where the vehicle coasts to, p + lead v
+            (horizontal; ``pos_lead_z_s`` vertical): an autopilot's own position control is
+            tuned to its airframe's velocity response, so the vehicle sets these to its
+            ``tau_s`` / ``tau_z_s``. With a gain k on a lag tau this is damping >= 1; without
+            it a 1.1 s personality would ring round every hold point (damping 0.48).
         hold_speed_m_s: Speed limit of position-hold corrections.
         cruise_speed_m_s: Speed of RTL legs and of position-only setpoints.
         yaw_gain_per_s: Gain of the heading loop (yaw targets).
@@ -194,6 +199,8 @@ class StackConfig:
     rc_present: bool = False
     offboard_min_stream_s: float = 0.0
     pos_gain_per_s: float = 1.0
+    pos_lead_s: float = 0.0
+    pos_lead_z_s: float = 0.0
     hold_speed_m_s: float = 2.0
     cruise_speed_m_s: float = 5.0
     yaw_gain_per_s: float = 2.0
@@ -479,8 +486,11 @@ class FlightStack:
     def _goto(
         self, target_ned_m: FloatArray, truth: BodyState, speed_m_s: float, speed_z_m_s: float
     ) -> FloatArray:
-        err = target_ned_m - truth.pos_ned_m
-        vel = self.config.pos_gain_per_s * err
+        c = self.config
+        v = truth.vel_ned_m_s
+        lead = np.array((c.pos_lead_s * v[0], c.pos_lead_s * v[1], c.pos_lead_z_s * v[2]))
+        err = target_ned_m - truth.pos_ned_m - lead
+        vel = c.pos_gain_per_s * err
         vel_xy = clip_norm(vel[:2], speed_m_s)
         return vec3(vel_xy[0], vel_xy[1], float(np.clip(vel[2], -speed_z_m_s, speed_z_m_s)))
 

@@ -19,6 +19,7 @@ import math
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -90,7 +91,14 @@ class MockVehicle:
 
     def __init__(self, config: MockConfig) -> None:
         self.config = config
-        self.stack: FlightStack = make_stack(config.autopilot, config.stack, config.start_yaw_rad)
+        dyn = config.dynamics
+        # The autopilot's own position loops are tuned to its airframe's velocity response.
+        stack_cfg = replace(
+            config.stack,
+            pos_lead_s=dyn.tau_s,
+            pos_lead_z_s=dyn.tau_s if dyn.tau_z_s is None else dyn.tau_z_s,
+        )
+        self.stack: FlightStack = make_stack(config.autopilot, stack_cfg, config.start_yaw_rad)
         self.stack.home_alt_amsl_m = config.home_alt_amsl_m
         self.stack.params.set(
             "MAV_SYS_ID" if config.autopilot == "px4" else "SYSID_THISMAV", config.system_id

@@ -17,6 +17,7 @@ from sitl_mock.flightstack import (
     Px4Stack,
     Result,
     SetpointMsg,
+    StackConfig,
     make_stack,
 )
 
@@ -392,3 +393,32 @@ def test_ardu_a_velocity_target_during_the_takeoff_climb_ends_the_climb() -> Non
     sim.run(4.0, vel_sp(0.0))  # a companion streaming "hover" too early
     assert sim.truth.pos_ned_m[2] > -5.0  # stopped well short of 10 m
     assert abs(sim.truth.vel_ned_m_s[2]) < 0.05
+
+
+@pytest.mark.parametrize("lead", [True, False])
+def test_the_hold_of_a_slow_personality_settles_because_its_loops_lead_by_its_lag(
+    lead: bool,
+) -> None:
+    from dataclasses import replace
+
+    from sitl_mock.dynamics import PERSONALITY_DYNAMICS
+
+    dyn = PERSONALITY_DYNAMICS["px4"]  # horizontal tau 1.1 s
+    cfg = StackConfig(pos_lead_s=dyn.tau_s, pos_lead_z_s=dyn.tau_z_s or dyn.tau_s) if lead else None
+    sim = Sim(Px4Stack(cfg))
+    sim.params = replace(dyn, delay_s=0.0)  # the delay is the vehicle's (not modelled here)
+    assert sim.arm() is Result.ACCEPTED and sim.takeoff() is Result.ACCEPTED
+    sim.run(8.0)
+    sim.run(0.1, vel_sp(0.0))
+    sim.mode("OFFBOARD")
+    sim.run(3.0, vel_sp(1.0))
+    sim.mode("AUTO.LOITER")
+    sim.run(5.0)
+    held = sim.truth.pos_ned_m.copy()
+    speed = float(np.linalg.norm(sim.truth.vel_ned_m_s))
+    sim.run(2.0)
+    drift = float(np.linalg.norm(sim.truth.pos_ned_m - held))
+    if lead:
+        assert speed < 0.05 and drift < 0.05
+    else:
+        assert speed > 0.05 or drift > 0.05  # without it the hold still rings
