@@ -98,9 +98,13 @@ async def test_mavsdk_connects_arms_takes_off_flies_offboard_ned_and_body_and_la
         await offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 1.5, 0.0, 0.0))
         start = vehicle.truth().pos_ned_m.copy()
         await vehicle.wait_for(lambda v: v.truth().pos_ned_m[1] - start[1] > 3.0, 10.0)
-        # The forward speed from the NED leg decays meanwhile: East must dominate.
+        # The forward speed from the NED leg decays meanwhile: East must dominate. A first-order
+        # lag coasts v tau after the command changes (PX4 personality: 1.5 m/s x 1.1 s), plus
+        # what the command delay adds.
         moved = vehicle.truth().pos_ned_m - start
-        assert moved[1] > 3.0 and moved[0] < 1.5
+        dyn = cfg.dynamics
+        coast = 1.5 * (dyn.tau_s + dyn.delay_s)
+        assert moved[1] > 3.0 and moved[0] < coast + 0.2
 
         # Telemetry agrees with the truth.
         lpn = await first_item(telemetry.subscribe_position_velocity_ned, lambda _: True, 3.0)
