@@ -32,10 +32,24 @@ def _group(g: AxisEstimate) -> dict[str, Any]:
     }
 
 
-def suggested_tau_s(horizontal: AxisEstimate, vertical: AxisEstimate) -> float | None:
-    """What to put in ``limits.tau_s``: the slower confident group, rounded up to 0.05 s."""
-    known = [g.tau_s for g in (horizontal, vertical) if g.confident]
+def suggested_tau_s(
+    horizontal: AxisEstimate, vertical: AxisEstimate, *, fitted: bool = False
+) -> float | None:
+    """What to put in ``limits.tau_s``: the slower confident group, rounded up to 0.05 s.
+
+    With ``fitted``, groups that are not confident but rest on enough blocks count too (a
+    response that is not one lag never gets confident, however long the flight).
+    """
+    known = [
+        g.tau_s
+        for g in (horizontal, vertical)
+        if g.confident or (fitted and g.blocks >= MIN_FIT_BLOCKS and math.isfinite(g.tau_s))
+    ]
     return math.ceil(max(known) / 0.05 - 1e-9) * 0.05 if known else None
+
+
+MIN_FIT_BLOCKS = 15.0
+"""Blocks behind a fit that is worth suggesting even when not confident."""
 
 
 def _text(g: AxisEstimate) -> str:
@@ -58,6 +72,7 @@ def handler(args: argparse.Namespace) -> int:
     series = read_response(args.log)
     est = identify_series(series.t_s, series.cmd_vel_ned_m_s, series.vel_ned_m_s, series.followed)
     tau = suggested_tau_s(est.horizontal, est.vertical)
+    best_fit = suggested_tau_s(est.horizontal, est.vertical, fitted=True)
     if args.json:
         print(json.dumps({
             "log": str(args.log),
@@ -67,12 +82,18 @@ def handler(args: argparse.Namespace) -> int:
             "vertical": _group(est.vertical),
             "delay_s": _num(est.delay_s),
             "suggested": {"limits.tau_s": _num(tau, 2) if tau is not None else None},
+            "best_fit_tau_s": _num(best_fit, 2) if best_fit is not None else None,
         }))  # fmt: skip
     else:
         print(f"{args.log}: {len(series.t_s)} ticks, {series.flown_ticks} flown on our setpoints")
         print(f"  horizontal: {_text(est.horizontal)}")
         print(f"  vertical:   {_text(est.vertical)}")
-        if tau is None:
+        if tau is None and best_fit is not None:
+            print(
+                f"  not confident, with enough data: the response is not one first-order lag; "
+                f"the best single lag, limits.tau_s: {best_fit:.2f}, is a starting point"
+            )
+        elif tau is None:
             print("  too little excitation to be confident: fly legs with speed changes")
         else:
             print(

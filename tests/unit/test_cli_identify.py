@@ -124,3 +124,14 @@ def test_companion_status_shows_the_filter_model_and_what_was_identified() -> No
     )
     summary.update(ident_tau_h_s=None, ident_delay_s=None, filter_tau_s=0.4)
     assert "filter tau 0.40 s (not identified yet)" in format_status({"summary": summary}, "x")
+
+
+def test_a_fit_on_enough_data_that_is_not_one_lag_is_offered_as_a_starting_point() -> None:
+    from companion.cli.identify import suggested_tau_s
+    from companion.ident import AxisEstimate
+
+    poor = AxisEstimate(tau_s=1.56, rel_se=0.126, blocks=249.0, confident=False)
+    sparse = AxisEstimate(tau_s=0.16, rel_se=0.17, blocks=2.0, confident=False)
+    assert suggested_tau_s(poor, sparse) is None
+    assert suggested_tau_s(poor, sparse, fitted=True) == pytest.approx(1.6)
+    assert suggested_tau_s(sparse, sparse, fitted=True) is None
