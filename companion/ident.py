@@ -559,10 +559,13 @@ class ResponseModel:
         )
         if not self._warned and slowest > self.warn_ratio * self.configured_tau_s:
             self._warned = True
+            def s(x: float) -> str:
+                return f"{x:.2f} s" if math.isfinite(x) else "not identified"
+
             self.warning = (
                 f"the autopilot responds much slower than configured: identified tau "
-                f"{slowest:.2f} s (horizontal {tau_h:.2f} s, vertical {tau_v:.2f} s, delay "
-                f"{ident_delay:.2f} s) against the configured {self.configured_tau_s:.2f} s; "
+                f"{slowest:.2f} s (horizontal {s(tau_h)}, vertical {s(tau_v)}, delay "
+                f"{s(ident_delay)}) against the configured {self.configured_tau_s:.2f} s; "
                 f"the safety filter now assumes {self.model.tau_s:.2f} s (set limits.tau_s)"
             )
         return self.model
