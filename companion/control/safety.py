@@ -366,7 +366,12 @@ def set_filter_tau(law: object, tau_s: float) -> bool:
     """Make the law's lag-aware filter assume ``tau_s`` (identification); False: no filter.
 
     Only the filter's model changes (``SafetyParams.tau_s``); the law and its limits do not.
+    A wrapper that keeps the wrapped law in ``inner`` (the campaign's step timer) is seen
+    through, so a timed identifying run identifies like an untimed one.
     """
+    inner = getattr(law, "inner", None)
+    if inner is not None:
+        return set_filter_tau(inner, tau_s)
     if isinstance(law, DefaultLaw):
         law.safety = replace(law.safety, tau_s=tau_s)
         return True

@@ -69,6 +69,17 @@ def test_the_campaign_flies_every_issue_17_row(law: str) -> None:
     assert (plant.tau_s, plant.tau_v_s, plant.delay_s) == (1.5, 0.3, 0.15)
 
 
+def test_a_timed_identifying_run_flies_the_same_as_an_untimed_one() -> None:
+    # The compute columns wrap the law in a step timer: identification must reach the filter
+    # through it (it once did not, and the timed row flew on the assumed 0.4 s).
+    sc = campaign.generate_scenario(0, 3)
+    ticks = iter(range(10**9))
+    timed = campaign.run_one(sc, campaign.IDENTIFYING, "tau15_d015", clock=lambda: next(ticks))
+    plain = campaign.run_one(sc, campaign.IDENTIFYING, "tau15_d015")
+    assert timed.step_times
+    assert timed.summary == plain.summary
+
+
 @pytest.mark.parametrize("tau", [0.5, 1.1, 1.5])
 def test_leading_the_goal_by_the_lag_removes_the_overshoot_at_the_goal(tau: float) -> None:
     """PX4 SITL overshot the goal by 0.7 m and held 0.3-0.6 m off it; the same on this plant."""
