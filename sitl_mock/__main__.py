@@ -21,6 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from companion.errors import ConfigError
+from sitl_mock import rc
 from sitl_mock.config import MockConfig, read_signing_key
 from sitl_mock.dynamics import PERSONALITY_DYNAMICS, DynamicsParams
 from sitl_mock.faults import Direction, FaultConfig
@@ -146,9 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--prearm-failure", default=None, help="refuse arming with this reason")
     p.add_argument(
-        "--rc-present",
+        "--no-rc",
         action="store_true",
-        help="a pilot RC link exists (PX4 loss action may be POSCTL)",
+        help="no pilot RC link (default: a transmitter lying idle, throttle at its bottom)",
     )
     p.add_argument("--wind", type=_triple, default=(0.0, 0.0, 0.0), help="wind N,E,D in m/s")
     p.add_argument("--gust-std", type=float, default=0.0, help="gust standard deviation, m/s")
@@ -352,7 +353,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         home_lon_deg=home[1],
         home_alt_amsl_m=home[2],
         dynamics=_dynamics(args),
-        stack=StackConfig(rc_present=args.rc_present),
+        stack=StackConfig(rc_present=not args.no_rc),
         params=dict(args.param),
         wind_ned_m_s=args.wind,
         wind_gust_std_m_s=args.gust_std,
@@ -401,6 +402,16 @@ def _operator_command(vehicle: MockVehicle, line: str, stop: asyncio.Event) -> s
         if cmd == "blackout":
             vehicle.blackout(float(rest[0]))
             return f"blackout {rest[0]} s"
+        if cmd == "sticks":
+            which = rest[0] if rest else "idle"
+            sticks = {"idle": rc.idle_channels(), "centred": rc.centred_channels(), "none": None}
+            if which not in sticks:
+                raise ValueError("sticks idle | centred | none")
+            vehicle.set_sticks(sticks[which])
+            return f"sticks {which}"
+        if cmd == "heartbeats":
+            vehicle.suppress_heartbeats(float(rest[0]))
+            return f"no heartbeats for {rest[0]} s"
         if cmd == "prearm":
             vehicle.set_prearm_failure(" ".join(rest) or None)
             return "prearm failure " + (" ".join(rest) or "cleared")
@@ -417,7 +428,8 @@ def _operator_command(vehicle: MockVehicle, line: str, stop: asyncio.Event) -> s
     except (ValueError, IndexError) as exc:
         return f"error: {exc}"
     return (
-        "commands: override [MODE] | blackout S | prearm [REASON] | status | report [PATH] | quit"
+        "commands: override [MODE] | sticks idle|centred|none | blackout S | heartbeats S | "
+        "prearm [REASON] | status | report [PATH] | quit"
     )
 
 

@@ -2,8 +2,9 @@
 
 State / inputs / outputs / parameters:
     state:   `BodyState` (NED position, velocity, last acceleration, yaw, yaw rate, ground contact)
-    inputs:  `Demand` from the autopilot's inner loops (velocity + yaw-rate target, motors on),
-             wind velocity in NED, step length ``dt_s``
+    inputs:  `Demand` from the autopilot's inner loops (velocity + yaw-rate target, motors on;
+             or, for a pilot's lean angle / thrust, an acceleration per axis), wind velocity in
+             NED, step length ``dt_s``
     outputs: the next `BodyState`
     params:  `DynamicsParams`
 
@@ -113,11 +114,19 @@ class Demand:
         vel_ned_m_s: Velocity target in NED, m/s, shape (3,).
         yaw_rate_rad_s: Yaw-rate target (clipped to the model's limit).
         motors_on: False when disarmed: no thrust, the vehicle falls.
+        accel_xy_m_s2: If set, the horizontal acceleration itself (N, E) instead of tracking the
+            velocity target: a pilot's lean angle in ALT_HOLD / STABILIZE (clipped to the
+            model's horizontal limit).
+        accel_z_m_s2: If set, the vertical acceleration (NED, down positive) instead of tracking
+            the velocity target: a pilot's thrust in STABILIZE / MANUAL, between full thrust
+            up (the vertical limit) and free fall (motors at idle).
     """
 
     vel_ned_m_s: FloatArray
     yaw_rate_rad_s: float
     motors_on: bool
+    accel_xy_m_s2: tuple[float, float] | None = None
+    accel_z_m_s2: float | None = None
 
     @staticmethod
     def off() -> Demand:
@@ -163,6 +172,13 @@ def step(
             accel[2] = (target[2] - vel[2]) / params.tau_z_s
         accel_xy = clip_norm(accel[:2], params.max_accel_xy_m_s2)
         accel_z = float(np.clip(accel[2], -params.max_accel_z_m_s2, params.max_accel_z_m_s2))
+        if demand.accel_xy_m_s2 is not None:
+            accel_xy = clip_norm(
+                _finite_or_zero(np.array(demand.accel_xy_m_s2)), params.max_accel_xy_m_s2
+            )
+        if demand.accel_z_m_s2 is not None:
+            az = demand.accel_z_m_s2 if math.isfinite(demand.accel_z_m_s2) else 0.0
+            accel_z = float(np.clip(az, -params.max_accel_z_m_s2, params.gravity_m_s2))
         accel = np.array((accel_xy[0], accel_xy[1], accel_z))
         # The velocity loop is tuned against still-air drag, so only the wind is a disturbance;
         # it pushes only horizontally: the altitude loop is stiff enough to hide the rest.

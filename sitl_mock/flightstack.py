@@ -18,21 +18,37 @@ setpoint frames         LOCAL_NED, BODY_NED (no positions)     LOCAL_NED, LOCAL_
 setpoints outside mode  kept as proof of life, not flown       dropped
 on the ground           flown (an upward velocity lifts off)   ignored until MAV_CMD_NAV_TAKEOFF;
                                                                a new target ends a takeoff climb
+position + velocity     held as sent: vel = ff + MPC_XY_P *    the position target advances with
+setpoint                (pos - p) (PositionControl)            the velocity (input_pos_vel_accel)
 setpoint loss           after COM_OF_LOSS_T: leave OFFBOARD    after GUID_TIMEOUT: velocity and
-                        for COM_OBL_RC_ACT (Hold without RC)   yaw rate to zero, stay in GUIDED
+                        for COM_OBL_RC_ACT (0-2 without RC:    yaw rate to zero (the position
+                        NAV_RCL_ACT, default Return)           target stops), stay in GUIDED
 yaw fields both ignored hold heading                           face the direction of travel
 takeoff                 armed; param7 AMSL (NaN: MIS_TAKEOFF_  armed, landed, in GUIDED/LOITER/
                         ALT), AUTO.TAKEOFF then AUTO.LOITER    POSHOLD; param7 relative altitude
 auto-disarm on ground   COM_DISARM_PRFLT / COM_DISARM_LAND     DISARM_DELAY; LAND disarms at
                                                                touchdown
 refusals (ack)          TEMPORARILY_REJECTED                   FAILED
+stick modes             POSCTL, ALTCTL (climb rate from the    LOITER, POSHOLD, ALT_HOLD (climb
+                        throttle, MPC_Z_VEL_MAX_*), MANUAL,    rate, get_pilot_desired_climb_
+                        STABILIZED (thrust); refused without   rate), STABILIZE (thrust); without
+                        RC, which after COM_RC_LOSS_T is the   RC the climb rate is 0
+                        NAV_RCL_ACT failsafe
+arming with RC          ALTCTL/POSCTL: throttle <= 20 % above  throttle at its bottom and sticks
+                        centre; MANUAL/STABILIZED: low         neutral, in every mode
+modes that ignore the   AUTO.* (Hold, Land, Return),           BRAKE, RTL, LAND, GUIDED
+sticks                  OFFBOARD
 ======================  =====================================  ====================================
 
-Simplifications (documented, not hidden): manual modes (POSCTL, STABILIZE...) behave as a pilot
-holding centred sticks (position hold); RTL climbs to RTL_RETURN_ALT / RTL_ALT, flies home
-straight and lands (no cone, no loiter at home); PX4's failsafe does not return to OFFBOARD by
-itself when the stream comes back; acceleration fields are ignored (an acceleration-only target
-counts as empty).
+The pilot's transmitter is `sitl_mock.rc.Transmitter` (idle by default: sticks centred,
+throttle at the bottom, as ArduCopter SITL's), overridable by RC_CHANNELS_OVERRIDE.
+
+Simplifications (documented, not hidden): the lean-angle modes (ALT_HOLD, ALTCTL, STABILIZE,
+MANUAL) coast with a little drag when the sticks are centred; RTL climbs to RTL_RETURN_ALT /
+RTL_ALT, flies home straight and lands (no cone, no loiter at home); PX4's failsafe does not
+return to OFFBOARD by itself when the stream comes back; acceleration fields are ignored (an
+acceleration-only target counts as empty); BRAKE stops with the airframe model's acceleration
+limit (the firmware asks for 7.5 m/s^2); ArduCopter's radio failsafe is not modelled.
 """
 
 from __future__ import annotations
@@ -41,10 +57,12 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum, IntEnum
+from typing import Literal
 
 import numpy as np
 
 from companion.types import FloatArray, vec3
+from sitl_mock import rc
 from sitl_mock.dynamics import BodyState, Demand, clip_norm, wrap_pi
 from sitl_mock.params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamStore
 
@@ -105,11 +123,15 @@ SEVERITY_WARNING = 4
 SEVERITY_INFO = 6
 
 
+StickModel = Literal["position", "altitude", "thrust"]
+
+
 class Behaviour(Enum):
     """What a flight mode makes the vehicle do."""
 
     EXTERNAL = "external"
     HOLD = "hold"
+    PILOT = "pilot"
     TAKEOFF = "takeoff"
     LAND = "land"
     RTL = "rtl"
@@ -125,6 +147,9 @@ class ModeSpec:
         behaviour: What the mock does in this mode.
         armable: Whether arming is allowed in this mode.
         manual: A pilot-flown mode (HEARTBEAT MANUAL_INPUT flag).
+        sticks: How a pilot mode reads the sticks: ``position`` (sticks set a velocity,
+            centred holds position; throttle sets the climb rate), ``altitude`` (sticks set
+            a lean angle; throttle the climb rate) or ``thrust`` (lean angle and thrust).
     """
 
     name: str
@@ -132,6 +157,7 @@ class ModeSpec:
     behaviour: Behaviour
     armable: bool = True
     manual: bool = False
+    sticks: StickModel | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,8 +205,9 @@ class StackConfig:
     """Knobs of the flight stack that are not autopilot parameters.
 
     Attributes:
-        rc_present: Whether a pilot RC link exists (PX4's offboard-loss action falls back to
-            Hold without it).
+        rc_present: Whether the vehicle has a pilot RC link: a transmitter lying idle (sticks
+            centred, throttle at its bottom). Without one, PX4 refuses its stick modes and an
+            offboard loss with a stick-mode COM_OBL_RC_ACT runs NAV_RCL_ACT instead.
         offboard_min_stream_s: PX4 only: how long a setpoint stream must have run before
             OFFBOARD is accepted (0: one recent setpoint is enough, as in PX4 1.14+).
         pos_gain_per_s: Gain of the position-hold loop.
@@ -194,9 +221,10 @@ class StackConfig:
         yaw_gain_per_s: Gain of the heading loop (yaw targets).
         land_detect_s: How long the vehicle rests on the ground before the land detector trips.
         stop_decel_m_s2: Deceleration assumed when computing a stopping point.
+        coast_drag_per_s: Horizontal drag of a lean-angle mode with the sticks centred.
     """
 
-    rc_present: bool = False
+    rc_present: bool = True
     offboard_min_stream_s: float = 0.0
     pos_gain_per_s: float = 1.0
     pos_lead_s: float = 0.0
@@ -206,6 +234,7 @@ class StackConfig:
     yaw_gain_per_s: float = 2.0
     land_detect_s: float = 1.0
     stop_decel_m_s2: float = 2.5
+    coast_drag_per_s: float = 0.3
 
 
 ModeListener = Callable[[str, float, str], None]
@@ -261,6 +290,122 @@ class FlightStack:
         self._has_flown = False
         self._ground_since_s: float | None = None
         self._motors_killed = False
+        self.rc = rc.Transmitter(rc.idle_channels() if config.rc_present else None)
+        """The pilot's transmitter (and any ground-station override of it)."""
+        self._alt_hold_z_m: float | None = None
+        self._rc_lost_since_s: float | None = None
+
+    # -- the pilot's sticks ------------------------------------------------------------------
+
+    def _rc_timeout_s(self) -> float:
+        """How long an RC_CHANNELS_OVERRIDE stays valid without a refresh."""
+        return 3.0
+
+    def rc_channels(self, now_s: float) -> tuple[int, ...] | None:
+        """The RC input the autopilot uses now (None: no RC)."""
+        return self.rc.channels(now_s, self._rc_timeout_s())
+
+    def rc_present(self, now_s: float) -> bool:
+        """True while the autopilot has valid RC input."""
+        return self.rc.present(now_s, self._rc_timeout_s())
+
+    def rc_override(self, values: tuple[int, ...], now_s: float, source_system: int) -> bool:
+        """Handle RC_CHANNELS_OVERRIDE from ``source_system``; False if it is not accepted."""
+        if not self._accepts_rc_override(source_system):
+            return False
+        self.rc.override(values, now_s)
+        return True
+
+    def _accepts_rc_override(self, source_system: int) -> bool:
+        return True
+
+    @staticmethod
+    def _channel(channels: tuple[int, ...] | None, index: int) -> int | None:
+        if channels is None or channels[index] == 0:
+            return None  # no RC, or a channel nobody drives
+        return channels[index]
+
+    def _sticks(self, channels: tuple[int, ...] | None) -> tuple[float, float, float]:
+        """Roll (right +), pitch (nose down -, i.e. forward is negative) and yaw in [-1, 1]."""
+        return (0.0, 0.0, 0.0)
+
+    def _pilot_climb_rate_m_s(self, channels: tuple[int, ...] | None) -> float:
+        """The climb rate (up positive) the throttle stick asks for."""
+        return 0.0
+
+    def _pilot_thrust_ratio(self, channels: tuple[int, ...] | None) -> float:
+        """Thrust of a manual-throttle mode relative to the hover thrust."""
+        return 1.0
+
+    def _pilot_speed_m_s(self) -> float:
+        """Horizontal speed at full stick in a position mode."""
+        return 10.0
+
+    def _pilot_lean_max_rad(self) -> float:
+        """Lean angle at full stick in a lean-angle mode."""
+        return math.radians(30.0)
+
+    def _pilot_yaw_rate_max_rad_s(self) -> float:
+        """Yaw rate at full yaw stick."""
+        return math.radians(150.0)
+
+    def _pilot_demand(self, now_s: float, truth: BodyState) -> Demand:
+        """A stick mode: what the pilot's transmitter asks for (an idle throttle descends)."""
+        channels = self.rc_channels(now_s)
+        model = self.mode.sticks
+        roll, pitch, yaw = self._sticks(channels)
+        if yaw != 0.0:
+            yaw_rate = yaw * self._pilot_yaw_rate_max_rad_s()
+            self._yaw_hold_rad = truth.yaw_rad
+        else:
+            yaw_rate = self._yaw_rate_to(self._yaw_hold_rad, truth)
+        c, s = math.cos(truth.yaw_rad), math.sin(truth.yaw_rad)
+        fwd, right = -pitch, roll
+        g = 9.80665
+        accel_xy: tuple[float, float] | None = None
+        vel = np.zeros(3)
+        if model == "position":
+            if fwd != 0.0 or right != 0.0:
+                speed = self._pilot_speed_m_s()
+                vel[0] = speed * (c * fwd - s * right)
+                vel[1] = speed * (s * fwd + c * right)
+                self._hold_pos = None
+            else:
+                speed_xy = float(np.hypot(*truth.vel_ned_m_s[:2]))
+                if self._hold_pos is None and speed_xy <= 0.3:
+                    self._hold_pos = truth.pos_ned_m.copy()
+                if self._hold_pos is not None:
+                    target = vec3(self._hold_pos[0], self._hold_pos[1], truth.pos_ned_m[2])
+                    vel = self._goto(target, truth, self.config.hold_speed_m_s, 0.0)
+        else:
+            lean = self._pilot_lean_max_rad()
+            a_fwd = g * math.tan(fwd * lean)
+            a_right = g * math.tan(right * lean)
+            drag = self.config.coast_drag_per_s
+            accel_xy = (
+                c * a_fwd - s * a_right - drag * float(truth.vel_ned_m_s[0]),
+                s * a_fwd + c * a_right - drag * float(truth.vel_ned_m_s[1]),
+            )
+        accel_z: float | None = None
+        if model == "thrust":
+            ratio = self._pilot_thrust_ratio(channels)
+            accel_z = g * (1.0 - ratio)
+            if truth.on_ground and ratio <= 1.0:
+                return Demand(np.zeros(3), 0.0, True)
+        else:
+            climb = self._pilot_climb_rate_m_s(channels)
+            if truth.on_ground and climb <= 0.0:
+                self._alt_hold_z_m = None
+                return Demand(np.zeros(3), 0.0, True)  # throttle down on the ground: stay down
+            if climb != 0.0:
+                self._alt_hold_z_m = None
+                vel[2] = -climb
+            else:
+                if self._alt_hold_z_m is None:
+                    self._alt_hold_z_m = float(truth.pos_ned_m[2])
+                err = self._alt_hold_z_m - float(truth.pos_ned_m[2])
+                vel[2] = float(np.clip(self.config.pos_gain_per_s * err, -1.0, 1.0))
+        return Demand(vel, yaw_rate, True, accel_xy, accel_z)
 
     # -- modes -------------------------------------------------------------------------------
 
@@ -285,6 +430,7 @@ class FlightStack:
         self.mode = mode
         self._hold_pos = None
         self._rtl_cruise_z_m = None
+        self._alt_hold_z_m = None
         self._yaw_hold_rad = truth.yaw_rad
         if mode.behaviour is Behaviour.EXTERNAL:
             self._on_enter_external(now_s, truth)
@@ -461,6 +607,8 @@ class FlightStack:
             return self._land_demand(now_s, truth)
         if behaviour is Behaviour.RTL:
             return self._rtl_demand(now_s, truth)
+        if behaviour is Behaviour.PILOT:
+            return self._pilot_demand(now_s, truth)
         return self._hold_demand(truth)
 
     def _check_failsafes(self, now_s: float, truth: BodyState) -> None:
@@ -560,8 +708,16 @@ class FlightStack:
         if target.vel_ned_m_s is not None:
             vel = target.vel_ned_m_s.copy()
         if target.pos_ned_m is not None:
-            speed = self.config.cruise_speed_m_s if target.vel_ned_m_s is None else 1e9
-            vel = vel + self._goto(target.pos_ned_m, truth, speed, speed)
+            pos = self._position_target(target, now_s)
+            if target.vel_ned_m_s is None:
+                speed = self.config.cruise_speed_m_s
+                vel = vel + self._goto(pos, truth, speed, speed)
+            else:
+                # Position + velocity: the velocity is feed-forward, the position error is
+                # corrected by the position controller's P gain (no speed limit of its own).
+                gain_xy, gain_z = self._position_gains()
+                err = pos - truth.pos_ned_m
+                vel = vel + np.array((gain_xy * err[0], gain_xy * err[1], gain_z * err[2]))
         if target.yaw_rate_rad_s is not None and target.yaw_rad is None:
             yaw_rate = target.yaw_rate_rad_s
         elif target.yaw_rad is not None:
@@ -569,6 +725,15 @@ class FlightStack:
         else:
             yaw_rate = self._free_yaw_rate(vel, truth)
         return Demand(vel, yaw_rate, True)
+
+    def _position_target(self, target: ExternalTarget, now_s: float) -> FloatArray:
+        """Where a position target is at ``now_s`` (PX4 holds it as sent)."""
+        assert target.pos_ned_m is not None
+        return target.pos_ned_m
+
+    def _position_gains(self) -> tuple[float, float]:
+        """P gains (horizontal, vertical) of the position controller, 1/s."""
+        return self.config.pos_gain_per_s, self.config.pos_gain_per_s
 
     def _free_yaw_rate(self, vel_ned_m_s: FloatArray, truth: BodyState) -> float:
         """Heading behaviour when a setpoint carries neither yaw nor yaw rate."""
@@ -608,15 +773,15 @@ def _px4_mode(main: int, sub: int = 0) -> int:
 
 
 PX4_MODES: tuple[ModeSpec, ...] = (
-    ModeSpec("MANUAL", _px4_mode(1), Behaviour.HOLD, manual=True),
-    ModeSpec("ALTCTL", _px4_mode(2), Behaviour.HOLD, manual=True),
-    ModeSpec("POSCTL", _px4_mode(3), Behaviour.HOLD, manual=True),
+    ModeSpec("MANUAL", _px4_mode(1), Behaviour.PILOT, manual=True, sticks="thrust"),
+    ModeSpec("ALTCTL", _px4_mode(2), Behaviour.PILOT, manual=True, sticks="altitude"),
+    ModeSpec("POSCTL", _px4_mode(3), Behaviour.PILOT, manual=True, sticks="position"),
     ModeSpec("AUTO.TAKEOFF", _px4_mode(4, 2), Behaviour.TAKEOFF),
     ModeSpec("AUTO.LOITER", _px4_mode(4, 3), Behaviour.HOLD),
     ModeSpec("AUTO.RTL", _px4_mode(4, 5), Behaviour.RTL),
     ModeSpec("AUTO.LAND", _px4_mode(4, 6), Behaviour.LAND),
     ModeSpec("OFFBOARD", _px4_mode(6), Behaviour.EXTERNAL),
-    ModeSpec("STABILIZED", _px4_mode(7), Behaviour.HOLD, manual=True),
+    ModeSpec("STABILIZED", _px4_mode(7), Behaviour.PILOT, manual=True, sticks="thrust"),
 )
 
 
@@ -647,6 +812,50 @@ class Px4Stack(FlightStack):
     def _stream_timeout_s(self) -> float:
         return self.params.get("COM_OF_LOSS_T")
 
+    # -- sticks (Sticks, FlightTaskManualAltitude, FlightTaskManualPosition) ---------------
+
+    def _rc_timeout_s(self) -> float:
+        return self.params.get("COM_RC_LOSS_T")
+
+    def _sticks(self, channels: tuple[int, ...] | None) -> tuple[float, float, float]:
+        dz = self.params.get("MAN_DEADZONE")
+        return tuple(  # type: ignore[return-value]
+            rc.expo_deadzone(rc.px4_stick(self._channel(channels, i)), 0.6, dz)
+            for i in (rc.ROLL, rc.PITCH, rc.YAW)
+        )
+
+    def _pilot_climb_rate_m_s(self, channels: tuple[int, ...] | None) -> float:
+        return rc.px4_climb_rate_m_s(
+            self._channel(channels, rc.THROTTLE),
+            self.params.get("MAN_DEADZONE"),
+            self.params.get("MPC_Z_VEL_MAX_UP"),
+            self.params.get("MPC_Z_VEL_MAX_DN"),
+        )
+
+    def _pilot_thrust_ratio(self, channels: tuple[int, ...] | None) -> float:
+        # MPC_THR_CURVE 0: the stick's middle is the hover thrust, its bottom the minimum (8 %).
+        thr = rc.px4_stick(self._channel(channels, rc.THROTTLE))
+        hover = self.params.get("MPC_THR_HOVER")
+        out = hover + thr * (hover - 0.08) if thr < 0.0 else hover + thr * (1.0 - hover)
+        return out / hover
+
+    def _pilot_speed_m_s(self) -> float:
+        return self.params.get("MPC_VEL_MANUAL")
+
+    def _pilot_lean_max_rad(self) -> float:
+        return math.radians(self.params.get("MPC_MAN_TILT_MAX"))
+
+    def _pilot_yaw_rate_max_rad_s(self) -> float:
+        return math.radians(self.params.get("MPC_MAN_Y_MAX"))
+
+    def _position_gains(self) -> tuple[float, float]:
+        return self.params.get("MPC_XY_P"), self.params.get("MPC_Z_P")
+
+    def _throttle_stick(self, now_s: float) -> float | None:
+        channels = self.rc_channels(now_s)
+        pwm = self._channel(channels, rc.THROTTLE)
+        return None if pwm is None else rc.px4_stick(pwm)
+
     def _offboard_available(self, now_s: float) -> bool:
         if self._last_sp_s is None or self._stream_start_s is None:
             return False
@@ -659,6 +868,11 @@ class Px4Stack(FlightStack):
             return CommandResult(
                 Result.TEMPORARILY_REJECTED, "Switching to Offboard is currently not available"
             )
+        if mode.sticks is not None and not self.rc_present(now_s):
+            # mode_requirements: every stick mode needs manual control.
+            return CommandResult(
+                Result.TEMPORARILY_REJECTED, f"Switching to {mode.name} is not available: no RC"
+            )
         if mode.behaviour is Behaviour.TAKEOFF and not self.armed:
             return CommandResult(Result.TEMPORARILY_REJECTED, "Takeoff denied: disarmed")
         return None
@@ -669,6 +883,16 @@ class Px4Stack(FlightStack):
             return base
         if self.in_external_mode and not self._offboard_available(now_s) and not force:
             return CommandResult(Result.TEMPORARILY_REJECTED, "Arming denied: offboard signal lost")
+        thr = self._throttle_stick(now_s)
+        if thr is not None and not force and self.mode.sticks is not None:
+            # Commander::arm: climb-rate modes refuse a throttle above centre, the others
+            # anything but a low throttle.
+            if self.mode.sticks != "thrust" and thr > 0.2:
+                return CommandResult(
+                    Result.TEMPORARILY_REJECTED, "Arming denied: throttle above center"
+                )
+            if self.mode.sticks == "thrust" and thr >= -0.8:
+                return CommandResult(Result.TEMPORARILY_REJECTED, "Arming denied: high throttle")
         return None
 
     def takeoff(self, params7: tuple[float, ...], now_s: float, truth: BodyState) -> CommandResult:
@@ -726,6 +950,8 @@ class Px4Stack(FlightStack):
         return self.in_external_mode and self.armed
 
     def _check_failsafes(self, now_s: float, truth: BodyState) -> None:
+        if self.mode.sticks is not None and self.armed:
+            self._check_rc_loss(now_s, truth)
         if not self.in_external_mode:
             return
         if self._last_sp_s is not None and now_s - self._last_sp_s <= self._stream_timeout_s():
@@ -733,16 +959,44 @@ class Px4Stack(FlightStack):
         action = int(self.params.get("COM_OBL_RC_ACT"))
         self.texts.append((SEVERITY_CRITICAL, "Failsafe: offboard control lost"))
         self.events.append((now_s, "offboard loss failsafe"))
-        if action in (6, 7):
-            self._enter(self._hold_mode(), now_s, truth, "offboard loss")
-            self._motors_killed = True
-            self._disarm(now_s, "offboard loss: terminated")
+        # Failsafe::fromOffboardLossActParam: 0 Position, 1 Altitude, 2 Stabilized, 3 Return,
+        # 4 Land, 5 Hold, 6 Terminate, 7 Disarm; the three stick modes need RC, without it
+        # the manual-control-loss action NAV_RCL_ACT runs instead.
+        if action in (0, 1, 2) and not self.rc_present(now_s):
+            self._rc_loss_action(now_s, truth, "offboard loss without RC")
             return
-        names = {0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND"}
-        name = names.get(action, "AUTO.LOITER")
-        if name in ("POSCTL", "ALTCTL", "MANUAL") and not self.config.rc_present:
-            name = "AUTO.LOITER"  # Manual modes need a pilot link: PX4 degrades to Hold.
-        self._enter(self._modes[name], now_s, truth, "offboard loss")
+        if action in (6, 7):
+            self._terminate(now_s, truth, "offboard loss")
+            return
+        names = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "AUTO.RTL", 4: "AUTO.LAND"}
+        self._enter(self._modes[names.get(action, "AUTO.LOITER")], now_s, truth, "offboard loss")
+
+    def _terminate(self, now_s: float, truth: BodyState, why: str) -> None:
+        self._enter(self._hold_mode(), now_s, truth, why)
+        self._motors_killed = True
+        self._disarm(now_s, f"{why}: terminated")
+
+    def _rc_loss_action(self, now_s: float, truth: BodyState, why: str) -> None:
+        """NAV_RCL_ACT: 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm."""
+        action = int(self.params.get("NAV_RCL_ACT"))
+        if action in (5, 6):
+            self._terminate(now_s, truth, why)
+            return
+        names = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}
+        self._enter(self._modes[names.get(action, "AUTO.RTL")], now_s, truth, why)
+
+    def _check_rc_loss(self, now_s: float, truth: BodyState) -> None:
+        """A stick mode that loses its RC for COM_RC_LOSS_T runs NAV_RCL_ACT."""
+        if self.rc_present(now_s):
+            self._rc_lost_since_s = None
+            return
+        if self._rc_lost_since_s is None:
+            self._rc_lost_since_s = now_s
+        if now_s - self._rc_lost_since_s >= self.params.get("COM_RC_LOSS_T"):
+            self._rc_lost_since_s = None
+            self.texts.append((SEVERITY_CRITICAL, "Failsafe: manual control lost"))
+            self.events.append((now_s, "manual control loss failsafe"))
+            self._rc_loss_action(now_s, truth, "manual control lost")
 
     def _auto_disarm_limit_s(self, truth: BodyState) -> float:
         if self.mode.behaviour is Behaviour.TAKEOFF:
@@ -759,13 +1013,15 @@ class Px4Stack(FlightStack):
 
 
 ARDUCOPTER_MODES: tuple[ModeSpec, ...] = (
-    ModeSpec("STABILIZE", 0, Behaviour.HOLD, manual=True),
-    ModeSpec("ALT_HOLD", 2, Behaviour.HOLD, manual=True),
+    ModeSpec("STABILIZE", 0, Behaviour.PILOT, manual=True, sticks="thrust"),
+    ModeSpec("ALT_HOLD", 2, Behaviour.PILOT, manual=True, sticks="altitude"),
     ModeSpec("GUIDED", 4, Behaviour.EXTERNAL),
-    ModeSpec("LOITER", 5, Behaviour.HOLD, manual=True),
+    ModeSpec("LOITER", 5, Behaviour.PILOT, manual=True, sticks="position"),
     ModeSpec("RTL", 6, Behaviour.RTL, armable=False),
     ModeSpec("LAND", 9, Behaviour.LAND, armable=False),
-    ModeSpec("POSHOLD", 16, Behaviour.HOLD, manual=True),
+    ModeSpec("POSHOLD", 16, Behaviour.PILOT, manual=True, sticks="position"),
+    # ModeBrake: stops with the position controller and holds a zero climb rate; it reads no
+    # stick and leaves by itself only after a Solo pause-button timeout (not modelled).
     ModeSpec("BRAKE", 17, Behaviour.HOLD, armable=False),
 )
 
@@ -814,7 +1070,74 @@ class ArduCopterStack(FlightStack):
             return base
         if not self.mode.armable:
             return CommandResult(Result.FAILED, "Arm: Mode not armable")
+        channels = self.rc_channels(now_s)
+        if channels is not None and not force:
+            # AP_Arming::rc_arm_checks, in every mode: roll, pitch and yaw neutral and the
+            # throttle at its bottom (control value 0).
+            for name, index in (("Roll", rc.ROLL), ("Pitch", rc.PITCH), ("Yaw", rc.YAW)):
+                if rc.ardu_angle_stick(self._channel(channels, index)) != 0.0:
+                    return CommandResult(
+                        Result.FAILED, f"Arm: {name} (RC{index + 1}) is not neutral"
+                    )
+            throttle = self._channel(channels, rc.THROTTLE)
+            if throttle is not None and rc.ardu_throttle_control(throttle) > 0.0:
+                return CommandResult(Result.FAILED, "Arm: Throttle (RC3) is not neutral")
         return None
+
+    # -- sticks (Copter::get_pilot_desired_climb_rate, AC_Loiter) --------------------------
+
+    def _rc_timeout_s(self) -> float:
+        return self.params.get("RC_OVERRIDE_TIME")
+
+    def _accepts_rc_override(self, source_system: int) -> bool:
+        # GCS_MAVLINK::handle_rc_channels_override: only from our ground station.
+        return source_system == int(self.params.get("SYSID_MYGCS"))
+
+    def _sticks(self, channels: tuple[int, ...] | None) -> tuple[float, float, float]:
+        return tuple(  # type: ignore[return-value]
+            rc.ardu_angle_stick(self._channel(channels, i)) for i in (rc.ROLL, rc.PITCH, rc.YAW)
+        )
+
+    def _pilot_climb_rate_m_s(self, channels: tuple[int, ...] | None) -> float:
+        return rc.ardu_climb_rate_m_s(
+            self._channel(channels, rc.THROTTLE),
+            self.params.get("THR_DZ"),
+            self.params.get("PILOT_SPEED_UP"),
+            self.params.get("PILOT_SPEED_DN"),
+        )
+
+    def _pilot_thrust_ratio(self, channels: tuple[int, ...] | None) -> float:
+        # Mode::get_pilot_desired_throttle: mid-stick is the hover throttle, through an expo.
+        control = rc.ardu_throttle_unit(self._channel(channels, rc.THROTTLE)) * 1000.0
+        mid = rc.ardu_throttle_mid()
+        if control < mid:
+            thr_in = control * 0.5 / mid
+        else:
+            thr_in = 0.5 + (control - mid) * 0.5 / (1000.0 - mid)
+        hover = self.params.get("MOT_THST_HOVER")
+        expo = min(max(-(hover - 0.5) / 0.375, -0.5), 1.0)
+        out = thr_in * (1.0 - expo) + expo * thr_in**3
+        return out / hover
+
+    def _pilot_speed_m_s(self) -> float:
+        return self.params.get("LOIT_SPEED") / 100.0
+
+    def _pilot_lean_max_rad(self) -> float:
+        return math.radians(self.params.get("ANGLE_MAX") / 100.0)
+
+    def _pilot_yaw_rate_max_rad_s(self) -> float:
+        return math.radians(self.params.get("PILOT_Y_RATE"))
+
+    def _position_gains(self) -> tuple[float, float]:
+        return self.params.get("PSC_POSXY_P"), self.params.get("PSC_POSZ_P")
+
+    def _position_target(self, target: ExternalTarget, now_s: float) -> FloatArray:
+        # AC_PosControl::input_pos_vel_accel_NE_m advances the guided position target with the
+        # velocity target every loop (update_pos_vel_accel_xy), until GUID_TIMEOUT zeroes it.
+        assert target.pos_ned_m is not None
+        if target.vel_ned_m_s is None:
+            return target.pos_ned_m
+        return target.pos_ned_m + target.vel_ned_m_s * (now_s - target.rx_s)
 
     def arm(self, force: bool, now_s: float, truth: BodyState) -> CommandResult:
         """Arming resets auto_armed: the vehicle waits for a takeoff command."""
@@ -903,9 +1226,15 @@ class ArduCopterStack(FlightStack):
         target = self._target
         if not self.in_external_mode or target is None or target.vel_ned_m_s is None:
             return
-        if not self._guided_timed_out and now_s - target.rx_s > self.params.get("GUID_TIMEOUT"):
-            # Velocity and yaw rate go to zero; the vehicle stays in GUIDED and brakes.
-            self._target = ExternalTarget(None, np.zeros(3), None, 0.0, target.rx_s)
+        timeout_s = self.params.get("GUID_TIMEOUT")
+        if not self._guided_timed_out and now_s - target.rx_s > timeout_s:
+            # Velocity and yaw rate go to zero; the vehicle stays in GUIDED and brakes. A
+            # position target stays where the velocity had advanced it (ModeGuided::
+            # posvelaccel_control_run), so the vehicle returns to that point.
+            pos = None
+            if target.pos_ned_m is not None:
+                pos = target.pos_ned_m + target.vel_ned_m_s * timeout_s
+            self._target = ExternalTarget(pos, np.zeros(3), None, 0.0, target.rx_s)
             self._guided_timed_out = True
             self.events.append((now_s, "guided timeout: velocity zeroed"))
 

@@ -17,6 +17,7 @@ class ParamType(IntEnum):
     """MAV_PARAM_TYPE values used here."""
 
     INT8 = 2
+    INT16 = 4
     INT32 = 6
     REAL32 = 9
 
@@ -41,8 +42,23 @@ PX4_PARAMS: tuple[tuple[str, ParamType, float], ...] = (
     ("MPC_TKO_SPEED", ParamType.REAL32, 1.5),
     ("MPC_LAND_SPEED", ParamType.REAL32, 0.7),
     ("MPC_XY_VEL_MAX", ParamType.REAL32, 12.0),
+    # PositionControl: velocity setpoint = feed-forward + gain * position error.
+    ("MPC_XY_P", ParamType.REAL32, 0.95),
+    ("MPC_Z_P", ParamType.REAL32, 1.0),
+    # ALTCTL / POSCTL sticks (FlightTaskManualAltitude, Sticks).
+    ("MPC_Z_VEL_MAX_UP", ParamType.REAL32, 3.0),
+    ("MPC_Z_VEL_MAX_DN", ParamType.REAL32, 1.5),
+    ("MPC_VEL_MANUAL", ParamType.REAL32, 10.0),
+    ("MPC_MAN_TILT_MAX", ParamType.REAL32, 35.0),
+    ("MPC_MAN_Y_MAX", ParamType.REAL32, 150.0),
+    ("MPC_THR_HOVER", ParamType.REAL32, 0.5),
+    ("MAN_DEADZONE", ParamType.REAL32, 0.1),
     ("RTL_RETURN_ALT", ParamType.REAL32, 60.0),
     ("NAV_DLL_ACT", ParamType.INT32, 0.0),
+    # Manual control loss: 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm; also what an
+    # offboard loss does with COM_OBL_RC_ACT 0-2 (a stick mode) when there is no RC.
+    ("NAV_RCL_ACT", ParamType.INT32, 2.0),
+    ("COM_RC_LOSS_T", ParamType.REAL32, 0.5),
     ("MAV_SYS_ID", ParamType.INT32, 1.0),
 )
 
@@ -58,8 +74,27 @@ ARDUPILOT_PARAMS: tuple[tuple[str, ParamType, float], ...] = (
     ("RTL_SPEED", ParamType.REAL32, 0.0),
     ("WP_YAW_BEHAVIOR", ParamType.INT8, 2.0),
     ("FS_GCS_ENABLE", ParamType.INT8, 0.0),
+    # AC_PosControl position gains (GUIDED position targets, BRAKE, LOITER hold).
+    ("PSC_POSXY_P", ParamType.REAL32, 1.0),
+    ("PSC_POSZ_P", ParamType.REAL32, 1.0),
+    # Pilot sticks (Copter::get_pilot_desired_climb_rate, AC_Loiter).
+    ("PILOT_SPEED_UP", ParamType.INT16, 250.0),
+    ("PILOT_SPEED_DN", ParamType.INT16, 0.0),
+    ("THR_DZ", ParamType.INT16, 100.0),
+    ("LOIT_SPEED", ParamType.REAL32, 1250.0),
+    ("ANGLE_MAX", ParamType.INT16, 3000.0),
+    ("PILOT_Y_RATE", ParamType.REAL32, 202.5),
+    ("MOT_THST_HOVER", ParamType.REAL32, 0.35),
+    # RC_CHANNELS_OVERRIDE is taken only from this system id (ArduCopter 4.7: MAV_GCS_SYSID),
+    # and expires RC_OVERRIDE_TIME seconds after its last refresh.
+    ("SYSID_MYGCS", ParamType.INT16, 255.0),
+    ("RC_OVERRIDE_TIME", ParamType.REAL32, 3.0),
     ("SYSID_THISMAV", ParamType.INT32, 1.0),
 )
+
+
+# PX4's bytewise encoding: the integer's bytes in the float field (little-endian, padded).
+_BYTEWISE = {ParamType.INT8: "<b3x", ParamType.INT16: "<h2x", ParamType.INT32: "<i"}
 
 
 class ParamStore:
@@ -108,12 +143,11 @@ class ParamStore:
         """Return the float carried in PARAM_VALUE.param_value for ``param``."""
         if param.type == ParamType.REAL32 or not self.bytewise:
             return param.value
-        fmt = "<b3x" if param.type == ParamType.INT8 else "<i"
-        return float(struct.unpack("<f", struct.pack(fmt, int(param.value)))[0])
+        return float(struct.unpack("<f", struct.pack(_BYTEWISE[param.type], int(param.value)))[0])
 
     def decode(self, param: Param, wire_value: float) -> float:
         """Return the value a PARAM_SET.param_value means for ``param``."""
         if param.type == ParamType.REAL32 or not self.bytewise:
             return wire_value
         raw = struct.pack("<f", wire_value)
-        return float(struct.unpack("<b3x" if param.type == ParamType.INT8 else "<i", raw)[0])
+        return float(struct.unpack(_BYTEWISE[param.type], raw)[0])

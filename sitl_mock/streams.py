@@ -18,6 +18,7 @@ ATTITUDE = 30
 ATTITUDE_QUATERNION = 31
 LOCAL_POSITION_NED = 32
 GLOBAL_POSITION_INT = 33
+RC_CHANNELS = 65
 ALTITUDE = 141
 AUTOPILOT_VERSION = 148
 HOME_POSITION = 242
@@ -33,6 +34,7 @@ STREAMABLE: frozenset[int] = frozenset(
         ATTITUDE_QUATERNION,
         LOCAL_POSITION_NED,
         GLOBAL_POSITION_INT,
+        RC_CHANNELS,
         ALTITUDE,
         HOME_POSITION,
         EXTENDED_SYS_STATE,
@@ -51,6 +53,7 @@ DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
         ALTITUDE: 5.0,
         EXTENDED_SYS_STATE: 2.0,
         HOME_POSITION: 0.5,
+        RC_CHANNELS: 2.0,
     },
     "ardupilot": {
         HEARTBEAT: 1.0,
@@ -60,6 +63,7 @@ DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
         LOCAL_POSITION_NED: 4.0,
         GLOBAL_POSITION_INT: 4.0,
         EXTENDED_SYS_STATE: 1.0,
+        RC_CHANNELS: 2.0,
     },
 }
 

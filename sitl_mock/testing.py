@@ -1,4 +1,6 @@
-"""Test helpers for anyone who flies against the mock: free ports and a plain pymavlink client.
+"""Test helpers for anyone who flies against the mock: free ports, clients, a socket-free stack.
+
+`StackSim` steps a flight stack and the point mass without sockets or clocks.
 
 `MavClient` is deliberately simple and synchronous (a UDP socket plus a pymavlink parser): tests
 of the mock must not depend on companion's MAVLink layer, which the mock exists to test.
@@ -8,15 +10,19 @@ stream going while it waits.
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.frames import wrap_pi
+from sitl_mock.dynamics import BodyState, DynamicsParams, step
+from sitl_mock.flightstack import FlightStack, Result, SetpointMsg
 
 # MAV_PROTOCOL signing epoch (2015-01-01).
 _SIGNING_EPOCH_S = 1420070400
@@ -259,3 +265,57 @@ def px4_mode(main: int, sub: int = 0) -> int:
 def angle_close(a_rad: float, b_rad: float, tol_rad: float) -> bool:
     """Whether two headings agree within ``tol_rad`` (wrap-aware)."""
     return abs(wrap_pi(a_rad - b_rad)) <= tol_rad
+
+
+class StackSim:
+    """A flight stack and the point mass, stepped at 100 Hz in sim time (no sockets, no clock).
+
+    Attributes:
+        stack: The personality under test.
+        truth: The vehicle's true state.
+        t: Sim seconds.
+        params: The point mass.
+    """
+
+    DT = 0.01
+
+    def __init__(self, stack: FlightStack) -> None:
+        self.stack = stack
+        self.truth = BodyState.resting(np.zeros(3))
+        self.t = 0.0
+        self.params = DynamicsParams()
+
+    def run(
+        self, seconds: float, setpoint: SetpointMsg | None = None, every_s: float = 0.05
+    ) -> None:
+        """Fly ``seconds``, sending ``setpoint`` every ``every_s`` if given."""
+        next_sp = self.t
+        for _ in range(round(seconds / self.DT)):
+            if setpoint is not None and self.t >= next_sp - 1e-9:
+                self.stack.setpoint(setpoint, self.t, self.truth)
+                next_sp = self.t + every_s
+            self.t += self.DT
+            demand = self.stack.demand(self.t, self.truth)
+            self.truth = step(self.truth, demand, self.params, self.DT)
+
+    def mode(self, name: str) -> Result:
+        """Request the mode called ``name``."""
+        return self.stack.request_mode(self.stack.mode_named(name), self.t, self.truth).result
+
+    def arm(self, force: bool = False) -> Result:
+        """Arm."""
+        return self.stack.arm(force, self.t, self.truth).result
+
+    def takeoff(self, alt: float = math.nan) -> Result:
+        """MAV_CMD_NAV_TAKEOFF with ``alt`` in param 7."""
+        return self.stack.takeoff((0, 0, 0, 0, 0, 0, alt), self.t, self.truth).result
+
+    @property
+    def height_m(self) -> float:
+        """Height above home."""
+        return -float(self.truth.pos_ned_m[2])
+
+    @property
+    def speed_m_s(self) -> float:
+        """Speed over ground and vertical together."""
+        return float(np.linalg.norm(self.truth.vel_ned_m_s))

@@ -136,6 +136,20 @@ class ThreadedMockVehicle:
         """See `MockVehicle.tcp_up`."""
         self._submit(self.vehicle.tcp_up(), 5.0)
 
+    def suppress_heartbeats(
+        self, duration_s: float, start_in_s: float = 0.0
+    ) -> tuple[float, float]:
+        """See `MockVehicle.suppress_heartbeats`; returns the window in sim seconds."""
+        return self.call(lambda v: v.suppress_heartbeats(duration_s, start_in_s))
+
+    def set_sticks(self, channels: tuple[int, ...] | None) -> None:
+        """See `MockVehicle.set_sticks`."""
+        self.call(lambda v: v.set_sticks(channels))
+
+    def set_param(self, name: str, value: float) -> None:
+        """See `MockVehicle.set_param`."""
+        self.call(lambda v: v.set_param(name, value))
+
     def set_faults(self, faults: FaultConfig) -> None:
         """See `MockVehicle.set_faults`."""
         self.call(lambda v: v.set_faults(faults))

@@ -176,6 +176,7 @@ class MockVehicle:
         self._sim_clock = SimUtcClock(time.time_ns(), config.speed_factor)
         self._tracks: ObstaclePublisher | None = None
         self._tracks_final: dict[str, Any] | None = None
+        self._no_heartbeat_s: list[tuple[float, float]] = []
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -334,6 +335,31 @@ class MockVehicle:
         """Serve TCP again on the same port."""
         await self._link.start_tcp()
         self.stack.events.append((self._now_s, "tcp server up"))
+
+    def suppress_heartbeats(
+        self, duration_s: float, start_in_s: float = 0.0
+    ) -> tuple[float, float]:
+        """Send no HEARTBEAT for ``duration_s`` sim seconds from ``start_in_s`` from now.
+
+        Everything else keeps flowing (pose, acks): a link whose heartbeat alone is lost, as
+        when a router drops or a flight stack stops only that message.
+        """
+        if not (math.isfinite(duration_s) and duration_s > 0.0 and start_in_s >= 0.0):
+            raise ValueError("suppress_heartbeats needs duration_s > 0 and start_in_s >= 0")
+        window = (self._now_s + start_in_s, self._now_s + start_in_s + duration_s)
+        self._no_heartbeat_s.append(window)
+        return window
+
+    def _heartbeats_suppressed(self, now_s: float) -> bool:
+        return any(start <= now_s < end for start, end in self._no_heartbeat_s)
+
+    def set_sticks(self, channels: tuple[int, ...] | None) -> None:
+        """The pilot moves the transmitter's sticks (16 channels in us; None: no transmitter).
+
+        `sitl_mock.rc.idle_channels` (the default) has the throttle at its bottom,
+        `sitl_mock.rc.centred_channels` every stick centred.
+        """
+        self.stack.rc.set_physical(channels)
 
     def set_prearm_failure(self, reason: str | None) -> None:
         """Make arming fail with ``reason`` (None clears it)."""
@@ -529,6 +555,8 @@ class MockVehicle:
             return wire.gps_raw_int(usec, self.home, self._reported_pos(), truth.vel_ned_m_s)
         if msg_id == streams.ALTITUDE:
             return wire.altitude(usec, self.home, truth.pos_ned_m)
+        if msg_id == streams.RC_CHANNELS:
+            return wire.rc_channels(ms, self.stack.rc_channels(self._now_s))
         if msg_id == streams.EXTENDED_SYS_STATE:
             return wire.extended_sys_state(self.stack, truth)
         if msg_id == streams.HOME_POSITION:
@@ -538,6 +566,9 @@ class MockVehicle:
         return None
 
     def _send_stream(self, msg_id: int) -> None:
+        if msg_id == streams.HEARTBEAT and self._heartbeats_suppressed(self._now_s):
+            self.counters["heartbeats_suppressed"] += 1
+            return
         msg = self._build(msg_id)
         if msg is not None:
             self._send(msg)
@@ -711,6 +742,12 @@ class MockVehicle:
             return
         self.stack.setpoint(sp, self._now_s, self._truth)
 
+    def _on_rc_override(self, msg: Any, src_sys: int, src_comp: int) -> None:
+        if not self._for_us(msg):
+            return
+        if not self.stack.rc_override(wire.decode_rc_override(msg), self._now_s, src_sys):
+            self.counters["rc_override_refused"] += 1
+
     def _on_param_request_list(self, msg: Any, src_sys: int, src_comp: int) -> None:
         if self._for_us(msg):
             self._param_queue = list(range(len(self.stack.params)))
@@ -763,6 +800,7 @@ _HANDLERS: dict[str, Callable[[MockVehicle, Any, int, int], None]] = {
     "COMMAND_INT": MockVehicle._on_command,
     "SET_MODE": MockVehicle._on_set_mode,
     "SET_POSITION_TARGET_LOCAL_NED": MockVehicle._on_setpoint,
+    "RC_CHANNELS_OVERRIDE": MockVehicle._on_rc_override,
     "PARAM_REQUEST_LIST": MockVehicle._on_param_request_list,
     "PARAM_REQUEST_READ": MockVehicle._on_param_request_read,
     "PARAM_SET": MockVehicle._on_param_set,

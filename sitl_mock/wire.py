@@ -260,6 +260,19 @@ def command_ack(command: int, result: int, target_system: int, target_component:
     )
 
 
+def rc_channels(time_boot_ms: int, channels: tuple[int, ...] | None) -> Any:
+    """RC_CHANNELS: what the autopilot reads from the pilot's RC (chancount 0, rssi 0: no RC)."""
+    if channels is None:
+        return mavlink.MAVLink_rc_channels_message(time_boot_ms, 0, *([0] * 18), 0)
+    values = [int(v) for v in channels[:18]] + [0] * (18 - len(channels[:18]))
+    return mavlink.MAVLink_rc_channels_message(time_boot_ms, len(channels), *values, 255)
+
+
+def decode_rc_override(msg: Any) -> tuple[int, ...]:
+    """RC_CHANNELS_OVERRIDE's first 16 channels as sent (0 / 65535 keep their meaning)."""
+    return tuple(int(getattr(msg, f"chan{i}_raw", 0)) for i in range(1, 17))
+
+
 def statustext(severity: int, text: str) -> Any:
     """STATUSTEXT (truncated to the 50-character field)."""
     return mavlink.MAVLink_statustext_message(severity, text.encode("utf-8")[:50], 0, 0)

@@ -112,6 +112,10 @@ def test_px4_leaves_offboard_and_holds_after_com_of_loss_t(
     client.send(mavlink.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 0.5, 9))
     echo = client.wait_message("PARAM_VALUE", 2.0, lambda m: m.param_id == "COM_OF_LOSS_T")
     assert echo.param_value == pytest.approx(0.5)
+    # Hold (5) on loss; the default 0 (Position) would fly the idle transmitter down.
+    hold = struct.unpack("<f", struct.pack("<i", 5))[0]  # PX4 sends integers bytewise
+    client.send(mavlink.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", hold, 6))
+    client.wait_message("PARAM_VALUE", 2.0, lambda m: m.param_id == "COM_OBL_RC_ACT")
     stream = enter_offboard(client, (2.0, 0.0, 0.0))
     client.wait_until(lambda: vehicle.truth().vel_ned_m_s[0] > 1.5, 5.0, every=stream)
     # The stream stopped: PX4 says so, then falls back to Hold.

@@ -7,11 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from sitl_mock.dynamics import BodyState, DynamicsParams, step
+from sitl_mock import rc
 from sitl_mock.flightstack import (
     ArduCopterStack,
     Behaviour,
-    FlightStack,
     Frame,
     LandedState,
     Px4Stack,
@@ -20,42 +19,12 @@ from sitl_mock.flightstack import (
     StackConfig,
     make_stack,
 )
+from sitl_mock.testing import StackSim as Sim
 
-DT = 0.01
 VEL_YAW_RATE = 0x05C7
 VEL_ONLY = 0x0DC7
 POS_ONLY = 0x0DF8
 NAN7 = (math.nan,) * 7
-
-
-class Sim:
-    """A flight stack and the point mass, stepped at 100 Hz in sim time."""
-
-    def __init__(self, stack: FlightStack) -> None:
-        self.stack = stack
-        self.truth = BodyState.resting(np.zeros(3))
-        self.t = 0.0
-        self.params = DynamicsParams()
-
-    def run(
-        self, seconds: float, setpoint: SetpointMsg | None = None, every_s: float = 0.05
-    ) -> None:
-        next_sp = self.t
-        for _ in range(round(seconds / DT)):
-            if setpoint is not None and self.t >= next_sp - 1e-9:
-                self.stack.setpoint(setpoint, self.t, self.truth)
-                next_sp = self.t + every_s
-            self.t += DT
-            self.truth = step(self.truth, self.stack.demand(self.t, self.truth), self.params, DT)
-
-    def mode(self, name: str) -> Result:
-        return self.stack.request_mode(self.stack.mode_named(name), self.t, self.truth).result
-
-    def arm(self, force: bool = False) -> Result:
-        return self.stack.arm(force, self.t, self.truth).result
-
-    def takeoff(self, alt: float = math.nan) -> Result:
-        return self.stack.takeoff((0, 0, 0, 0, 0, 0, alt), self.t, self.truth).result
 
 
 def vel_sp(
@@ -173,6 +142,7 @@ def test_px4_ignores_offset_frames_and_body_positions() -> None:
 
 def test_px4_leaves_offboard_for_hold_after_com_of_loss_t() -> None:
     sim = px4_hovering()
+    sim.stack.params.set("COM_OBL_RC_ACT", 5)  # Hold
     sim.run(0.1, vel_sp(0.0))
     sim.mode("OFFBOARD")
     sim.run(2.0, vel_sp(1.0))
@@ -256,8 +226,9 @@ def test_pilot_override_leaves_the_external_mode() -> None:
     sim = px4_hovering()
     sim.run(0.1, vel_sp(0.0))
     sim.mode("OFFBOARD")
+    sim.stack.rc.set_physical(rc.centred_channels())  # a pilot at the sticks
     assert sim.stack.pilot_override(sim.t, sim.truth) == "POSCTL"
-    assert sim.stack.mode.behaviour is Behaviour.HOLD
+    assert sim.stack.mode.behaviour is Behaviour.PILOT
     start = sim.truth.pos_ned_m.copy()
     sim.run(2.0, vel_sp(2.0))
     assert np.linalg.norm(sim.truth.pos_ned_m - start) < 0.2
