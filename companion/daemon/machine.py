@@ -12,11 +12,23 @@ arrived, holding, failsafe, yielded. Rules that make it safe:
 
 * Setpoints are named by the decision and sent by the tick only; states that do not command the
   vehicle send nothing (the autopilot's setpoint-loss failsafe takes over if we stall).
-* Once the autopilot confirmed the guided mode (OFFBOARD / GUIDED), any other mode the daemon
-  did not ask for is a pilot override: the decision sends nothing from that tick on and the state
-  is ``yielded``. The daemon never re-engages by itself.
+* The pilot outranks the daemon in every state. Once the vehicle is in a mode the daemon did not
+  command, the decision sends no mode, arm, takeoff or setpoint from that tick on and the state
+  is ``yielded``; the daemon never re-engages by itself. Mode changes arrive in the 1 Hz
+  heartbeat, so a command is judged against the mode it leaves (`Memory.cmd_from_mode`): the
+  heartbeat showing our target confirms it; one showing a third mode is the pilot (or the
+  autopilot's own failsafe); one showing the old mode again after ours was confirmed, or after
+  the autopilot ACCEPTED our command (later than `ACK_GRACE_S` after the ACK, so a heartbeat
+  overtaken by it is not mistaken), is the pilot switching back. This holds while engaging
+  (from the first tick: a pilot who picks a mode during the setpoint prestream stops it), while
+  navigating and holding, in failsafe (a pilot who takes over from our hold keeps the vehicle)
+  and after arrival.
 * A failsafe commands its configured action (hold / land / rtl as an autopilot mode, so the
   vehicle is safe without us) and stays in ``failsafe`` until an operator re-engages.
+* While navigating or holding, a vehicle more than ``min_height_margin_m`` below
+  ``min_height_m`` is the ``min_height`` failsafe.
+* Nothing engages before the pre-flight check (the setpoint-loss parameters, read by the app)
+  passed: ``ready`` streams nothing while it runs or after it failed.
 * ``ready`` does not engage while the obstacle source is stale (a required track source
   silent): the vehicle never takes off blind.
 * ``failsafe`` and ``yielded`` leave only on an operator's re-engage request with a healthy link
@@ -104,6 +116,7 @@ class FailsafeActions:
     geofence: SafeAction = "rtl"
     overrun: SafeAction = "hold"
     obstacles_stale: SafeAction = "hold"
+    min_height: SafeAction = "hold"
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,6 +142,8 @@ class MachineParams:
         overrun_streak_limit: Consecutive loop overruns that trigger the overrun failsafe.
         max_action_attempts: Retries of a failsafe / end-action mode command.
         stream_request_s: Period of stream requests while waiting for a position.
+        min_height_m: Lowest height above home while navigating or holding (None: no limit).
+        min_height_margin_m: How far below ``min_height_m`` the failsafe fires.
     """
 
     engagement: Engagement = "auto"
@@ -147,6 +162,8 @@ class MachineParams:
     overrun_streak_limit: int = 5
     max_action_attempts: int = 10
     stream_request_s: float = 2.0
+    min_height_m: float | None = None
+    min_height_margin_m: float = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,6 +179,11 @@ class Observation:
         goals_ready: Every goal is resolvable (geodetic goals need the vehicle's origin).
         guided: The autopilot is in the mode that follows our setpoints.
         action_mode: The safe action whose mode the autopilot is in, if any.
+        mode: The autopilot's mode number from its last heartbeat (None: not known).
+        mode_rx_s: Receive time of that heartbeat.
+        mode_ack_s: Receive time of the last ACCEPTED mode-change ACK addressed to us.
+        preflight_done: The pre-flight check of the vehicle's parameters has finished.
+        preflight_error: Why it failed ('' if it passed or is still running).
         armed: The vehicle is armed.
         on_ground: The vehicle is landed.
         height_m: Height above home (nan without pose).
@@ -182,6 +204,11 @@ class Observation:
     goals_ready: bool = True
     guided: bool = False
     action_mode: SafeAction | None = None
+    mode: int | None = None
+    mode_rx_s: float = -math.inf
+    mode_ack_s: float = -math.inf
+    preflight_done: bool = True
+    preflight_error: str = ""
     armed: bool = False
     on_ground: bool = False
     height_m: float = math.nan
@@ -209,6 +236,12 @@ class Memory:
     seen_not_guided: bool = False
     action: SafeAction | None = None
     reason: str = ""
+    cmd_from_mode: int | None = None
+    """The mode the vehicle was in when the current mode command (or engagement) began."""
+    cmd_sent_s: float = -math.inf
+    """When the current mode command was first sent (-inf: not yet)."""
+    cmd_confirmed: bool = False
+    """A heartbeat showed the current mode command's target."""
 
     @property
     def commanding(self) -> bool:
@@ -237,8 +270,11 @@ class Decision:
     goal_index: int = 0
 
 
-_ENGAGED = (State.ENGAGING, State.NAVIGATING, State.HOLDING)
 _WAITING_FOR_OBSTACLES = "waiting for fresh obstacle data"
+ACK_GRACE_S = 0.5
+"""A heartbeat received this soon after the ACK of our mode command may have been sent before it."""
+
+ModeOwner = Literal["ours", "pending", "pilot"]
 
 
 class Machine:
@@ -266,6 +302,31 @@ class Machine:
     def _retry_due(self, mem: Memory, now_s: float) -> bool:
         return now_s - mem.last_command_s >= self.params.retry_s
 
+    @staticmethod
+    def _mode_owner(mem: Memory, obs: Observation, target_here: bool) -> ModeOwner:
+        """Whose mode the vehicle is in, judged against the mode our command leaves.
+
+        ``ours``: the heartbeat shows our target. ``pilot``: it shows a third mode, or the mode
+        we left after ours was confirmed or ACCEPTED (see the module docstring). ``pending``:
+        still the mode we left (or no mode known yet), our command not taken.
+        """
+        if target_here:
+            return "ours"
+        if obs.mode is None or mem.cmd_from_mode is None:
+            return "pending"
+        if obs.mode != mem.cmd_from_mode:
+            return "pilot"
+        if mem.cmd_confirmed:
+            return "pilot"
+        if Machine._ack_since_sent(mem, obs) and obs.mode_rx_s > obs.mode_ack_s + ACK_GRACE_S:
+            return "pilot"
+        return "pending"
+
+    @staticmethod
+    def _ack_since_sent(mem: Memory, obs: Observation) -> bool:
+        """The autopilot ACCEPTED a mode command after we first sent the current one."""
+        return math.isfinite(mem.cmd_sent_s) and obs.mode_ack_s >= mem.cmd_sent_s
+
     def _failsafe(
         self, mem: Memory, obs: Observation, action: SafeAction | None, reason: str
     ) -> tuple[Decision, Memory]:
@@ -277,6 +338,9 @@ class Machine:
             reason=reason,
             attempts=0,
             last_command_s=-math.inf,
+            cmd_from_mode=obs.mode,
+            cmd_sent_s=-math.inf,
+            cmd_confirmed=False,
         )
         note = f"failsafe: {reason} -> " + (f"commanding {action}" if action else "no action")
         decision, mem = self._in_failsafe(mem, obs)
@@ -334,7 +398,8 @@ class Machine:
             return Decision(mem.state, Setpoint.NONE, notes=("autopilot heartbeat lost",)), mem
         if obs.pose_fresh and obs.goals_ready:
             mem = self._goto(mem, State.READY, obs.now_s, seen_not_guided=not obs.guided)
-            return Decision(mem.state, Setpoint.NEUTRAL), mem
+            checked = obs.preflight_done and not obs.preflight_error
+            return Decision(mem.state, Setpoint.NEUTRAL if checked else Setpoint.NONE), mem
         actions: tuple[Action, ...] = ()
         if obs.now_s - mem.last_command_s >= self.params.stream_request_s:
             actions = (RequestStreams(),)
@@ -359,6 +424,15 @@ class Machine:
             return Decision(mem.state, Setpoint.NEUTRAL, notes=notes), mem
         if mem.reason == _WAITING_FOR_OBSTACLES:
             mem = replace(mem, reason="")
+        if not obs.preflight_done or obs.preflight_error:
+            # No stream either: PX4 then refuses a pilot's switch to OFFBOARD by itself.
+            if not obs.guided:
+                mem = replace(mem, seen_not_guided=True)
+            refused = f"refusing to engage: {obs.preflight_error}" if obs.preflight_error else ""
+            notes = (refused,) if refused and mem.reason != refused else ()
+            return Decision(mem.state, Setpoint.NONE, notes=notes), replace(mem, reason=refused)
+        if mem.reason.startswith("refusing to engage"):
+            mem = replace(mem, reason="")
         if self.params.engagement == "auto":
             mem = self._goto(
                 mem,
@@ -369,6 +443,9 @@ class Machine:
                 guided_confirmed=False,
                 last_command_s=-math.inf,
                 attempts=0,
+                cmd_from_mode=obs.mode,
+                cmd_sent_s=-math.inf,
+                cmd_confirmed=False,
             )
             return Decision(mem.state, Setpoint.NEUTRAL, notes=("engaging (auto)",)), mem
         if not obs.guided:
@@ -384,6 +461,8 @@ class Machine:
                 guided_confirmed=True,
                 last_command_s=-math.inf,
                 attempts=0,
+                cmd_from_mode=obs.mode,
+                cmd_confirmed=True,
             )
             return self._engaging(mem, replace(obs, reengage=False))
         return Decision(mem.state, Setpoint.NEUTRAL), mem
@@ -391,15 +470,34 @@ class Machine:
     def _engaging(self, mem: Memory, obs: Observation) -> tuple[Decision, Memory]:
         p = self.params
         if not mem.guided_confirmed:
-            # Nothing engaged yet: losing inputs just sends us back to waiting.
+            if mem.cmd_from_mode is None and obs.mode is not None:
+                mem = replace(mem, cmd_from_mode=obs.mode)  # the first mode we know of
+            # The guided mode is what engagement aims at; any other change is not ours.
+            owner = self._mode_owner(mem, obs, obs.guided)
+            if owner == "pilot":
+                return self._yield(mem, obs, "during engagement")
+            if owner == "ours" and not mem.cmd_confirmed:
+                mem = replace(mem, cmd_confirmed=True)  # leaving it again is not ours
+            lost = (
+                "autopilot heartbeat lost"
+                if not obs.heartbeat_fresh
+                else "pose stale"
+                if not obs.pose_fresh
+                else ""
+            )
+            if lost and math.isfinite(mem.cmd_sent_s):
+                # Our mode command is out and may have been taken: starting over by ourselves
+                # could override a pilot we cannot see. An operator re-engages.
+                return self._failsafe(mem, obs, None, f"{lost} while engaging")
+            # Nothing commanded yet: losing inputs just sends us back to waiting.
             if not obs.heartbeat_fresh:
                 mem = self._goto(mem, State.CONNECTING, obs.now_s)
-                return Decision(mem.state, Setpoint.NONE, notes=("autopilot heartbeat lost",)), mem
+                return Decision(mem.state, Setpoint.NONE, notes=(lost,)), mem
             if not obs.pose_fresh:
                 mem = self._goto(
                     mem, State.WAITING_FOR_POSITION, obs.now_s, last_command_s=-math.inf
                 )
-                return Decision(mem.state, Setpoint.NONE, notes=("pose stale",)), mem
+                return Decision(mem.state, Setpoint.NONE, notes=(lost,)), mem
         else:
             if not obs.guided:
                 return self._yield(mem, obs)
@@ -421,13 +519,16 @@ class Machine:
                     step=Step.ARM,
                     step_since_s=obs.now_s,
                     guided_confirmed=True,
+                    cmd_confirmed=True,
                     last_command_s=-math.inf,
                 )
                 return self._engaging(mem, obs)
             if since > p.engage_timeout_s:
                 return self._failsafe(mem, obs, None, "the autopilot did not enter the guided mode")
-            if self._retry_due(mem, obs.now_s):
-                mem = replace(mem, last_command_s=obs.now_s)
+            # Accepted but not yet in a heartbeat: wait for it rather than send it again.
+            if self._retry_due(mem, obs.now_s) and not self._ack_since_sent(mem, obs):
+                sent_s = mem.cmd_sent_s if math.isfinite(mem.cmd_sent_s) else obs.now_s
+                mem = replace(mem, last_command_s=obs.now_s, cmd_sent_s=sent_s)
                 return Decision(mem.state, Setpoint.NEUTRAL, (SetMode("guided"),)), mem
             return Decision(mem.state, Setpoint.NEUTRAL), mem
 
@@ -461,15 +562,20 @@ class Machine:
             return Decision(mem.state, Setpoint.NONE, (Takeoff(p.takeoff_height_m),)), mem
         return Decision(mem.state, Setpoint.NONE), mem
 
-    def _yield(self, mem: Memory, obs: Observation) -> tuple[Decision, Memory]:
-        mem = self._goto(mem, State.YIELDED, obs.now_s, reason="pilot override")
+    def _yield(self, mem: Memory, obs: Observation, when: str = "") -> tuple[Decision, Memory]:
+        where = f" {when}" if when else ""
+        reason = f"pilot override{where}"
+        if mem.state == State.FAILSAFE and mem.reason:
+            reason += f" (after failsafe: {mem.reason})"
+        mem = self._goto(mem, State.YIELDED, obs.now_s, reason=reason, action=None)
+        mode = "" if obs.mode is None else f" (mode {obs.mode})"
         return (
             Decision(
                 mem.state,
                 Setpoint.NONE,
                 notes=(
-                    "yielded: the autopilot left the guided mode (pilot override); "
-                    "not commanding until an operator re-engages",
+                    f"yielded: the vehicle is in a mode the daemon did not command{mode}"
+                    f"{where}; not commanding until an operator re-engages",
                 ),
             ),
             mem,
@@ -478,7 +584,7 @@ class Machine:
     def _navigating(self, mem: Memory, obs: Observation) -> tuple[Decision, Memory]:
         if not obs.guided:
             return self._yield(mem, obs)
-        failed = self._check_failsafes(obs)
+        failed = self._check_failsafes(obs) or self._check_min_height(obs)
         if failed is not None:
             return self._failsafe(mem, obs, *failed)
         if mem.state == State.HOLDING:
@@ -507,7 +613,15 @@ class Machine:
                     mem,
                 )
             mem = self._goto(
-                mem, State.ARRIVED, obs.now_s, action=end, attempts=0, last_command_s=-math.inf
+                mem,
+                State.ARRIVED,
+                obs.now_s,
+                action=end,
+                attempts=0,
+                last_command_s=-math.inf,
+                cmd_from_mode=obs.mode,
+                cmd_sent_s=-math.inf,
+                cmd_confirmed=False,
             )
             decision, mem = self._arrived(mem, obs)
             return replace(decision, notes=(f"arrived at the last goal -> commanding {end}",)), mem
@@ -517,17 +631,43 @@ class Machine:
         tol = self.params.tolerances_m
         return tol[min(mem.goal_index, len(tol) - 1)]
 
-    def _command_action(self, mem: Memory, obs: Observation) -> tuple[tuple[Action, ...], Memory]:
+    def _check_min_height(self, obs: Observation) -> tuple[SafeAction, str] | None:
+        p = self.params
+        if p.min_height_m is None or not math.isfinite(obs.height_m):
+            return None
+        if obs.height_m >= p.min_height_m - p.min_height_margin_m:
+            return None
+        return p.failsafe.min_height, (
+            f"height {obs.height_m:.2f} m is below the minimum {p.min_height_m:g} m "
+            f"by more than {p.min_height_margin_m:g} m"
+        )
+
+    def _command_action(
+        self, mem: Memory, obs: Observation
+    ) -> tuple[tuple[Action, ...], Memory, bool]:
+        """Command the safe action until confirmed; the last value is True if the pilot has it."""
         action = mem.action
-        if action is None or obs.action_mode == action:
-            return (), mem
+        if action is None:
+            # Nothing commanded: any mode change from the one we stopped in is the pilot's.
+            owner = self._mode_owner(mem, obs, False)
+            return (), mem, owner == "pilot"
+        owner = self._mode_owner(mem, obs, obs.action_mode == action)
+        if owner == "ours":
+            return (), (mem if mem.cmd_confirmed else replace(mem, cmd_confirmed=True)), False
+        if owner == "pilot":
+            return (), mem, True
         if mem.attempts >= self.params.max_action_attempts or not self._retry_due(mem, obs.now_s):
-            return (), mem
-        mem = replace(mem, attempts=mem.attempts + 1, last_command_s=obs.now_s)
-        return (SetMode(action),), mem
+            return (), mem, False
+        if self._ack_since_sent(mem, obs):
+            return (), mem, False  # accepted: the next heartbeat shows it (or the pilot)
+        sent_s = mem.cmd_sent_s if math.isfinite(mem.cmd_sent_s) else obs.now_s
+        mem = replace(mem, attempts=mem.attempts + 1, last_command_s=obs.now_s, cmd_sent_s=sent_s)
+        return (SetMode(action),), mem, False
 
     def _arrived(self, mem: Memory, obs: Observation) -> tuple[Decision, Memory]:
-        actions, mem = self._command_action(mem, obs)
+        actions, mem, pilot = self._command_action(mem, obs)
+        if pilot:
+            return self._yield(mem, obs, "after arrival")
         return Decision(mem.state, Setpoint.NONE, actions), mem
 
     def _reengage(self, mem: Memory, obs: Observation) -> tuple[Decision, Memory] | None:
@@ -546,6 +686,9 @@ class Machine:
             reason="",
             attempts=0,
             guided_confirmed=False,
+            cmd_from_mode=None,
+            cmd_sent_s=-math.inf,
+            cmd_confirmed=False,
         )
         return Decision(
             mem.state, Setpoint.NEUTRAL, notes=("re-engaged by the operator -> ready",)
@@ -555,7 +698,9 @@ class Machine:
         again = self._reengage(mem, obs)
         if again is not None:
             return again
-        actions, mem = self._command_action(mem, obs)
+        actions, mem, pilot = self._command_action(mem, obs)
+        if pilot:
+            return self._yield(mem, obs, "in failsafe")
         return Decision(mem.state, Setpoint.NONE, actions), mem
 
     def _yielded(self, mem: Memory, obs: Observation) -> tuple[Decision, Memory]:
