@@ -63,6 +63,7 @@ from companion.daemon.obstacles import (
     ScriptedSource,
     UnavailableSource,
 )
+from companion.daemon.preflight import PreflightCheck
 from companion.daemon.vehicle import VehicleLink
 from companion.errors import CompanionError, ConfigError, LinkError
 from companion.estimate import Estimate
@@ -247,6 +248,7 @@ def mavlink_vehicle(
         signing=mission_signing(mission),
         backoff=Backoff(conn.reconnect_initial_s, conn.reconnect_max_s),
         clock=clock,
+        action_modes=cfg.failsafe.modes.for_autopilot(),
     )
 
 
@@ -343,6 +345,8 @@ class Daemon:
             takeoff_height_m=cfg.takeoff_height_m,
             takeoff_tolerance_m=min(0.3, 0.25 * cfg.takeoff_height_m),
             overrun_streak_limit=fs.overrun_streak,
+            min_height_m=cfg.vehicle.min_height_m,
+            min_height_margin_m=fs.min_height_margin_m,
         )
         self.machine = Machine(self._params)
         self._tuned = False
@@ -364,6 +368,7 @@ class Daemon:
         self._flights: FlightRecorder | None = None
         self._status_server: StatusServer | None = None
         self._view: tuple[float, float, ObstacleSnapshot] | None = None
+        self._preflight: PreflightCheck | None = None
 
     # -- inputs and controls ---------------------------------------------------------------------
 
@@ -492,6 +497,7 @@ class Daemon:
             if pos is not None and goal
             else math.nan
         )
+        preflight = self._run_preflight(now)
         obs = Observation(
             now_s=now,
             detected=v.autopilot is not None,
@@ -502,6 +508,11 @@ class Daemon:
             goals_ready=goals is not None,
             guided=v.in_guided_mode(),
             action_mode=v.action_mode(),
+            mode=est.custom_mode if v.autopilot is not None else None,
+            mode_rx_s=est.heartbeat_rx_s,
+            mode_ack_s=v.mode_ack_s,
+            preflight_done=preflight is not None and preflight.done,
+            preflight_error=preflight.error if preflight is not None else "",
             armed=est.armed,
             on_ground=est.on_ground() if vstate is not None else True,
             height_m=est.height_m(),
@@ -535,7 +546,9 @@ class Daemon:
             command = VelocityCommand(vec3(0.0, 0.0, -cfg.control.climb_speed_m_s), 0.0)
         sent_s = math.nan
         if command is not None:
-            handed = v.send_setpoint(command, now - self._start_s)
+            handed = v.send_setpoint(
+                command, now - self._start_s, self._setpoint_position(command, now)
+            )
             if handed is not None:
                 sent_s = handed
                 self.report.setpoints_sent += 1
@@ -639,6 +652,51 @@ class Daemon:
         if moved:
             self._link_logged = c
             logger.info("mavlink: %s", _format_link(c))
+
+    def _run_preflight(self, now_s: float) -> PreflightCheck | None:
+        """The setpoint-loss check of the parameters, run afresh each time ``ready`` begins."""
+        if self.memory.state != State.READY or self.vehicle.autopilot is None:
+            self._preflight = None
+            return None
+        check = self._preflight
+        if check is None:
+            limit = self.mission.config.failsafe.max_setpoint_loss_s
+            check = self._preflight = PreflightCheck(self.vehicle.autopilot, limit, now_s)
+        if check.done:
+            return check
+        values = self.vehicle.param_values
+        for name in check.names:
+            if name in values and name not in check.values:
+                check.answer(name, values[name])
+        if not check.done:
+            names = check.due(now_s)
+            if names:
+                self.vehicle.request_params(names)
+        if check.done:
+            if check.error:
+                logger.error("pre-flight check failed, refusing to engage: %s", check.error)
+            elif check.names:
+                logger.info(
+                    "pre-flight check passed: %s (limit %g s)",
+                    ", ".join(f"{k} = {v:g}" for k, v in check.values.items()),
+                    check.max_loss_s,
+                )
+        return check
+
+    def _setpoint_position(self, command: VelocityCommand, now_s: float) -> FloatArray | None:
+        """The position of a ``position_velocity`` setpoint: here now, plus the look-ahead.
+
+        "Here now" is the last pose extrapolated with its velocity (at most 0.1 s), so that
+        while setpoints flow the position term is about zero and the vehicle flies the
+        velocity; once they stop, the autopilot holds (PX4) or stops at (ArduCopter) it.
+        """
+        c = self.mission.config.control
+        est = self.vehicle.estimate
+        if c.setpoint != "position_velocity" or est.pos_ned_m is None or est.vel_ned_m_s is None:
+            return None
+        age_s = min(max(now_s - est.pose_rx_s, 0.0), 0.1)
+        ahead_m = command.vel_ned_m_s * c.setpoint_lookahead_s
+        return est.pos_ned_m + est.vel_ned_m_s * age_s + ahead_m
 
     def _track_io(
         self,
@@ -1028,6 +1086,7 @@ class Daemon:
         target = self._params.stop_action
         logger.info("stopping while in control: commanding %s", target)
         self.report.stop_action_sent = True
+        leaving = self.vehicle.estimate.custom_mode
         deadline = self._clock() + 2.0
         while self._clock() < deadline:
             for action in actions:
@@ -1038,6 +1097,11 @@ class Daemon:
                 return
             if self.vehicle.mode_accepted():
                 logger.info("vehicle accepted %s", target)
+                return
+            if self.vehicle.estimate.custom_mode != leaving:
+                # Neither the mode we left nor ours: the pilot's. Never fight it.
+                logger.info("vehicle in %s, not commanded: not sending %s again",
+                            self.vehicle.mode_name(), target)  # fmt: skip
                 return
         logger.warning("vehicle did not confirm %s before exit", target)
 

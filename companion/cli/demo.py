@@ -98,6 +98,14 @@ def zenoh_demo_setup(
     return mock_args, overrides
 
 
+SETUP_PARAMS: dict[str, dict[str, float]] = {
+    "px4": {"COM_OBL_RC_ACT": 5.0},  # Hold when the setpoints stop (default 0 flies the sticks)
+    "ardupilot": {"GUID_TIMEOUT": 1.0},  # fly on at most 1 s (default 3 s)
+}
+"""The autopilot set-up the README asks for (the daemon's pre-flight check refuses the firmware
+defaults): the demo's mock vehicle is set up that way, as a user's vehicle would be."""
+
+
 @dataclass(frozen=True, slots=True)
 class DemoResult:
     """What a demo flight produced."""
@@ -112,7 +120,12 @@ def mock_config(scenario_path: str | Path, autopilot: str, **overrides: Any) -> 
     from sitl_mock.config import MockConfig
     from sitl_mock.scenario_loader import load_scenario
 
-    base = MockConfig(autopilot=autopilot, udp_listen=("127.0.0.1", 0), udp_targets=())  # type: ignore[arg-type]
+    base = MockConfig(
+        autopilot=autopilot,  # type: ignore[arg-type]
+        udp_listen=("127.0.0.1", 0),
+        udp_targets=(),
+        params=SETUP_PARAMS[autopilot] | dict(overrides.pop("params", {})),
+    )
     return replace(base.with_scenario(load_scenario(scenario_path)), **overrides)
 
 
@@ -130,6 +143,8 @@ def demo_mission(
         "engagement": "auto",
         "takeoff_height_m": max(0.5, -scen.vehicle.start_ned_m[2]),
         "end_action": "hold",
+        # The paper's experiments fly indoors at 0.9-1 m: their floor is half the start height.
+        "vehicle": {"min_height_m": min(1.0, 0.5 * max(0.5, -scen.vehicle.start_ned_m[2]))},
     }
     for key, value in (overrides or {}).items():
         if isinstance(value, dict) and isinstance(data.get(key), dict):
@@ -199,7 +214,9 @@ class MockProcess:
                 "--no-udp-target", "--no-stdin", "--report", str(report_path),
                 "--log-level", "warning",
                 # An upper bound, so a mock orphaned by a killed demo still ends by itself.
-                "--duration", f"{max_s:.0f}", *extra_args,
+                "--duration", f"{max_s:.0f}",
+                *(f"--param={k}={v:g}" for k, v in SETUP_PARAMS[autopilot].items()),
+                *extra_args,
             ],
             stdout=subprocess.PIPE, stderr=self._stderr, text=True,
         )  # fmt: skip

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -30,6 +30,9 @@ from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
 from companion.ident import IdentParams, ResponseModel
 from companion.loop import MAX_EARLY_FRACTION
+from companion.mavlink.ardupilot import ARDUPILOT
+from companion.mavlink.autopilot import Flavour, check_safe_mode
+from companion.mavlink.px4 import PX4
 from companion.mavlink.url import LinkUrl, parse_url
 
 SafeAction = Literal["hold", "land", "rtl"]
@@ -129,6 +132,21 @@ class ControlConfig(Strict):
         le=MAX_EARLY_FRACTION,
         description="how early a tick may start, as a fraction of the period",
     )
+    setpoint: Literal["velocity", "position_velocity"] = Field(
+        default="position_velocity",
+        description=(
+            "velocity: velocity + yaw rate only; position_velocity: also a position (where the "
+            "vehicle is now, plus setpoint_lookahead_s of the command), so that PX4 holds the "
+            "last position target when the setpoints stop instead of flying the last velocity"
+        ),
+    )
+    setpoint_lookahead_s: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=1.0,
+        description="how far ahead along the command the position of a position_velocity "
+        "setpoint lies",
+    )
 
 
 class GoalEntry(Strict):
@@ -161,6 +179,50 @@ class GoalEntry(Strict):
         return self.pos_ned_m is None
 
 
+class _ActionModes(Strict):
+    """The autopilot mode each safe action commands."""
+
+    _flavour: ClassVar[Flavour]
+
+    @field_validator("hold", "land", "rtl", check_fields=False)
+    @classmethod
+    def _no_stick_mode(cls, value: str) -> str:
+        return check_safe_mode(cls._flavour, value)
+
+    def names(self) -> dict[str, str]:
+        """Action -> mode name."""
+        return self.model_dump()
+
+
+class Px4ActionModes(_ActionModes):
+    """PX4: Hold is autonomous already (AUTO.LOITER ignores the sticks)."""
+
+    _flavour: ClassVar[Flavour] = PX4
+    hold: str = "AUTO.LOITER"
+    land: str = "AUTO.LAND"
+    rtl: str = "AUTO.RTL"
+
+
+class ArduPilotActionModes(_ActionModes):
+    """ArduCopter: hold is BRAKE (LOITER flies the sticks: an idle throttle descends)."""
+
+    _flavour: ClassVar[Flavour] = ARDUPILOT
+    hold: str = "BRAKE"
+    land: str = "LAND"
+    rtl: str = "RTL"
+
+
+class ActionModesConfig(Strict):
+    """Per autopilot, the mode of each safe action (stick modes are refused)."""
+
+    px4: Px4ActionModes = Px4ActionModes()
+    ardupilot: ArduPilotActionModes = ArduPilotActionModes()
+
+    def for_autopilot(self) -> dict[str, dict[str, str]]:
+        """``{"px4": {action: mode}, "ardupilot": {...}}``."""
+        return {"px4": self.px4.names(), "ardupilot": self.ardupilot.names()}
+
+
 class FailsafeConfig(Strict):
     """Freshness limits and what to do when one is broken."""
 
@@ -172,6 +234,20 @@ class FailsafeConfig(Strict):
     # The state machine's own frozen dataclass, validated field by field (one definition).
     actions: FailsafeActions = Field(default_factory=FailsafeActions)
     on_stop: SafeAction = Field(default="hold", description="commanded on SIGINT/SIGTERM")
+    modes: ActionModesConfig = ActionModesConfig()
+    min_height_margin_m: PositiveFloat = Field(
+        default=0.5,
+        le=100.0,
+        description="how far below vehicle.min_height_m the min_height failsafe fires",
+    )
+    max_setpoint_loss_s: PositiveFloat | None = Field(
+        default=1.0,
+        le=60.0,
+        description=(
+            "longest the autopilot may fly on after our setpoints stop (GUID_TIMEOUT, "
+            "COM_OF_LOSS_T): checked before engaging, refused if larger; null: no check"
+        ),
+    )
 
 
 class BoxFenceConfig(Strict):

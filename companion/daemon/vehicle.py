@@ -9,12 +9,12 @@ MAVSDK's own 20 Hz re-send of the last setpoint, see MAVLINK.md).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Protocol
 
 from companion.daemon.machine import Action, SafeAction, State
 from companion.estimate import Estimate
-from companion.types import VelocityCommand
+from companion.types import FloatArray, VelocityCommand
 
 
 class VehicleLink(Protocol):
@@ -64,6 +64,20 @@ class VehicleLink(Protocol):
         """Link counters by name (what was dropped and why, reconnects...), for logs."""
         ...
 
+    @property
+    def mode_ack_s(self) -> float:
+        """Receive time of the last ACCEPTED mode command addressed to us (-inf: none)."""
+        ...
+
+    @property
+    def param_values(self) -> Mapping[str, float]:
+        """Autopilot parameters received since they were last requested, decoded."""
+        ...
+
+    def request_params(self, names: tuple[str, ...]) -> None:
+        """Ask the autopilot for these parameters (answers land in `param_values`)."""
+        ...
+
     async def open(self) -> None:
         """Open the transport (raises `companion.errors.LinkError`)."""
         ...
@@ -96,8 +110,13 @@ class VehicleLink(Protocol):
         """Human name of the current mode ('' before detection)."""
         ...
 
-    def send_setpoint(self, command: VelocityCommand, now_s: float) -> float | None:
-        """Send one velocity + yaw-rate setpoint now.
+    def send_setpoint(
+        self, command: VelocityCommand, now_s: float, pos_ned_m: FloatArray | None = None
+    ) -> float | None:
+        """Send one velocity + yaw-rate setpoint now (``pos_ned_m``: plus a position target).
+
+        With a position the velocity is its feed-forward, so an autopilot that stops hearing
+        from us holds (PX4) or stops at (ArduCopter, after GUID_TIMEOUT) a position target.
 
         Returns:
             The monotonic time the datagram was handed to the OS, or None if it was not sent.

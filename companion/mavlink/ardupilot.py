@@ -40,14 +40,22 @@ def mode_name(custom: int) -> str:
     return _NAMES.get(custom, f"MODE{custom}")
 
 
+# Autonomous modes a safe action may command. BRAKE (ModeBrake) stops with the position
+# controller and holds a zero climb rate; it reads no stick and leaves by itself only on a Solo
+# pause-button timeout. LOITER is NOT one: it flies the sticks, and an idle throttle stick put a
+# real ArduCopter SITL into the ground from 2.7 m.
+SAFE_MODES = {"BRAKE": ModeNumbers(BRAKE), "LAND": ModeNumbers(LAND), "RTL": ModeNumbers(RTL)}
+STICK_MODES = frozenset({"STABILIZE", "ACRO", "ALT_HOLD", "LOITER", "POSHOLD", "DRIFT", "SPORT"})
+
 ARDUPILOT = Flavour(
     name="ardupilot",
     mav_autopilot=MAV_AUTOPILOT_ARDUPILOTMEGA,
     guided=ModeNumbers(GUIDED),
-    # LOITER holds position on the autopilot's own estimate, without us.
-    actions={"hold": ModeNumbers(LOITER), "land": ModeNumbers(LAND), "rtl": ModeNumbers(RTL)},
+    actions={"hold": SAFE_MODES["BRAKE"], "land": SAFE_MODES["LAND"], "rtl": SAFE_MODES["RTL"]},
     prestream_s=0.0,
     takeoff_by_command=True,
     mode_of=mode_of,
     mode_name=mode_name,
+    safe_modes=SAFE_MODES,
+    stick_modes=STICK_MODES,
 )

@@ -6,8 +6,8 @@ the two we support, `flavour_for` picks one from the autopilot id of the vehicle
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from companion.errors import LinkError
@@ -39,6 +39,9 @@ class Flavour:
             setpoints on the ground); False if it climbs on velocity setpoints (PX4 offboard).
         mode_of: Decodes ``custom_mode`` into a ModeNumbers.
         mode_name: Human name of a ``custom_mode``.
+        safe_modes: The modes a safe action may command, by name: autonomous modes that do not
+            fly the pilot's sticks (a safe action must be safe with nobody at them).
+        stick_modes: Names of the modes that fly the sticks (refused as safe actions).
     """
 
     name: AutopilotName
@@ -49,6 +52,8 @@ class Flavour:
     takeoff_by_command: bool
     mode_of: Callable[[int], ModeNumbers]
     mode_name: Callable[[int], str]
+    safe_modes: Mapping[str, ModeNumbers]
+    stick_modes: frozenset[str]
 
     def is_guided(self, custom_mode: int) -> bool:
         """True if ``custom_mode`` is the mode that follows our setpoints."""
@@ -61,6 +66,31 @@ class Flavour:
     def action_mode(self, action: SafeAction) -> ModeNumbers:
         """The mode that performs ``action``."""
         return self.actions[action]
+
+    def with_action_modes(self, names: Mapping[str, str]) -> Flavour:
+        """This flavour with the safe actions' modes chosen by name (see `check_safe_mode`)."""
+        actions = dict(self.actions)
+        for action, name in names.items():
+            actions[action] = self.safe_modes[check_safe_mode(self, name)]
+        return replace(self, actions=actions)
+
+
+def check_safe_mode(flavour: Flavour, name: str) -> str:
+    """Return ``name`` if it may be a safe action's mode of ``flavour``.
+
+    Raises:
+        ValueError: a stick mode (it would fly the idle sticks: an idle throttle descends)
+            or a mode that is not among the flavour's safe modes.
+    """
+    allowed = ", ".join(flavour.safe_modes)
+    if name in flavour.stick_modes:
+        raise ValueError(
+            f"{name} flies the pilot's sticks (with nobody at them an idle throttle "
+            f"descends): a safe action needs one of {allowed}"
+        )
+    if name not in flavour.safe_modes:
+        raise ValueError(f"{name} is not a {flavour.name} safe-action mode: use one of {allowed}")
+    return name
 
 
 def flavour_for(mav_autopilot: int) -> Flavour:

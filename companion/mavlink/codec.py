@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +31,14 @@ from companion.mavlink.events import (
     MAV_COMP_ID_ONBOARD_COMPUTER,
     MAV_FRAME_LOCAL_NED,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_PARAM_TYPE_INT8,
+    MAV_PARAM_TYPE_INT16,
+    MAV_PARAM_TYPE_INT32,
+    MAV_PARAM_TYPE_UINT8,
+    MAV_PARAM_TYPE_UINT16,
+    MAV_PARAM_TYPE_UINT32,
     MAV_TYPE_ONBOARD_CONTROLLER,
+    TYPE_MASK_POSITION_VELOCITY_YAW_RATE,
     TYPE_MASK_VELOCITY_YAW_RATE,
     Attitude,
     CommandAck,
@@ -39,13 +47,33 @@ from companion.mavlink.events import (
     GlobalOrigin,
     Heartbeat,
     LocalPosition,
+    ParamValue,
     StatusText,
     attitude_problem,
     position_problem,
 )
-from companion.types import VelocityCommand, vec3
+from companion.types import FloatArray, VelocityCommand, vec3
 
-__all__ = ["DecodeStats", "Event", "MavlinkCodec"]
+__all__ = ["DecodeStats", "Event", "MavlinkCodec", "decode_param"]
+
+# The integer's bytes as PX4 puts them in PARAM_VALUE's float (MAV_PROTOCOL_CAPABILITY_PARAM_
+# ENCODE_BYTEWISE); ArduPilot casts the integer to float instead.
+_BYTEWISE = {
+    MAV_PARAM_TYPE_UINT8: "<B3x",
+    MAV_PARAM_TYPE_INT8: "<b3x",
+    MAV_PARAM_TYPE_UINT16: "<H2x",
+    MAV_PARAM_TYPE_INT16: "<h2x",
+    MAV_PARAM_TYPE_UINT32: "<I",
+    MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
+def decode_param(wire_value: float, param_type: int, bytewise: bool) -> float:
+    """The number a PARAM_VALUE carries: bytewise integers (PX4) or C-cast ones (ArduPilot)."""
+    fmt = _BYTEWISE.get(param_type)
+    if not bytewise or fmt is None:
+        return float(wire_value)
+    return float(struct.unpack(fmt, struct.pack("<f", wire_value))[0])
 
 
 @dataclass(slots=True)
@@ -300,7 +328,21 @@ class MavlinkCodec:
         elif msg_type == "EXTENDED_SYS_STATE":
             ev = ExtendedSysState(sysid, compid, msg.landed_state)
         elif msg_type == "COMMAND_ACK":
-            ev = CommandAck(sysid, compid, msg.command, msg.result)
+            ev = CommandAck(
+                sysid,
+                compid,
+                msg.command,
+                msg.result,
+                int(getattr(msg, "target_system", 0) or 0),
+                int(getattr(msg, "target_component", 0) or 0),
+            )
+        elif msg_type == "PARAM_VALUE":
+            name = msg.param_id
+            if isinstance(name, bytes | bytearray):
+                name = bytes(name).decode("ascii", "replace")
+            ev = ParamValue(
+                sysid, compid, str(name).rstrip("\x00"), float(msg.param_value), msg.param_type
+            )
         elif msg_type == "STATUSTEXT":
             text = (
                 msg.text
@@ -367,6 +409,45 @@ class MavlinkCodec:
                 0.0,
                 0.0,
                 yaw_rate,
+            )
+        )
+
+    def encode_position_velocity_setpoint(
+        self,
+        command: VelocityCommand,
+        pos_ned_m: FloatArray,
+        time_boot_s: float,
+        target_system: int,
+        target_component: int,
+    ) -> bytes:
+        """SET_POSITION_TARGET_LOCAL_NED: position, velocity feed-forward, yaw rate (0x05C0).
+
+        Raises:
+            ValueError: a field is not finite (never put NaN on the wire).
+        """
+        vn, ve, vd = (float(v) for v in command.vel_ned_m_s)
+        pn, pe, pd = (float(v) for v in pos_ned_m)
+        yaw_rate = float(command.yaw_rate_rad_s)
+        if not _finite(vn, ve, vd, pn, pe, pd, yaw_rate):
+            raise ValueError("refusing to encode a non-finite position/velocity command")
+        time_boot_ms = int(time_boot_s * 1000.0) & 0xFFFFFFFF
+        return self._pack(
+            self._mav.set_position_target_local_ned_encode(
+                time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED,
+                TYPE_MASK_POSITION_VELOCITY_YAW_RATE, pn, pe, pd, vn, ve, vd, 0.0, 0.0, 0.0,
+                0.0, yaw_rate,
+            )
+        )  # fmt: skip
+
+    def encode_param_request_read(
+        self, target_system: int, target_component: int, name: str
+    ) -> bytes:
+        """PARAM_REQUEST_READ of ``name`` (index -1: by name)."""
+        if not 0 < len(name) <= 16:
+            raise ValueError("a parameter name has 1 to 16 characters")
+        return self._pack(
+            self._mav.param_request_read_encode(
+                target_system, target_component, name.encode("ascii"), -1
             )
         )
 

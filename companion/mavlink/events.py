@@ -25,6 +25,16 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_FRAME_LOCAL_NED = 1
 # Velocity + yaw rate: ignore position (bits 0-2), acceleration (6-8) and yaw (10) -> 0x05C7.
 TYPE_MASK_VELOCITY_YAW_RATE = 0x05C7
+# Position + velocity (feed-forward) + yaw rate: ignore acceleration and yaw -> 0x05C0.
+TYPE_MASK_POSITION_VELOCITY_YAW_RATE = 0x05C0
+
+MAV_PARAM_TYPE_INT8 = 2
+MAV_PARAM_TYPE_UINT8 = 1
+MAV_PARAM_TYPE_UINT16 = 3
+MAV_PARAM_TYPE_INT16 = 4
+MAV_PARAM_TYPE_UINT32 = 5
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
 
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
@@ -175,12 +185,14 @@ class ExtendedSysState:
 
 @dataclass(frozen=True, slots=True)
 class CommandAck:
-    """COMMAND_ACK: the result of a COMMAND_LONG."""
+    """COMMAND_ACK: the result of a COMMAND_LONG (targets 0 when the sender leaves them out)."""
 
     system_id: int
     component_id: int
     command: int
     result: int
+    target_system: int = 0
+    target_component: int = 0
 
     @property
     def accepted(self) -> bool:
@@ -198,6 +210,30 @@ class StatusText:
     text: str
 
 
+@dataclass(frozen=True, slots=True)
+class ParamValue:
+    """PARAM_VALUE: one parameter, its value decoded to a number by the codec's rules.
+
+    Attributes:
+        name: Parameter id (at most 16 characters).
+        wire_value: The float as carried; integers are bytewise on PX4 (see `decode_param`).
+        param_type: MAV_PARAM_TYPE.
+    """
+
+    system_id: int
+    component_id: int
+    name: str
+    wire_value: float
+    param_type: int
+
+
 Event = (
-    Heartbeat | LocalPosition | Attitude | GlobalOrigin | ExtendedSysState | CommandAck | StatusText
+    Heartbeat
+    | LocalPosition
+    | Attitude
+    | GlobalOrigin
+    | ExtendedSysState
+    | CommandAck
+    | StatusText
+    | ParamValue
 )

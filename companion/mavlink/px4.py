@@ -60,18 +60,29 @@ def mode_name(custom: int) -> str:
     return main
 
 
+# Autonomous modes a safe action may command: Hold (AUTO.LOITER) brakes to a stop point and
+# holds it whatever the sticks do (navigator Loiter::set_loiter_position).
+SAFE_MODES = {
+    "AUTO.LOITER": ModeNumbers(MAIN_AUTO, AUTO_LOITER),
+    "AUTO.LAND": ModeNumbers(MAIN_AUTO, AUTO_LAND),
+    "AUTO.RTL": ModeNumbers(MAIN_AUTO, AUTO_RTL),
+}
+STICK_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED"})
+
 PX4 = Flavour(
     name="px4",
     mav_autopilot=MAV_AUTOPILOT_PX4,
     guided=ModeNumbers(MAIN_OFFBOARD),
     actions={
-        "hold": ModeNumbers(MAIN_AUTO, AUTO_LOITER),
-        "land": ModeNumbers(MAIN_AUTO, AUTO_LAND),
-        "rtl": ModeNumbers(MAIN_AUTO, AUTO_RTL),
+        "hold": SAFE_MODES["AUTO.LOITER"],
+        "land": SAFE_MODES["AUTO.LAND"],
+        "rtl": SAFE_MODES["AUTO.RTL"],
     },
     # PX4 refuses OFFBOARD without a setpoint stream; > 1 s of it in practice (MAVLINK.md).
     prestream_s=1.2,
     takeoff_by_command=False,
     mode_of=mode_of,
     mode_name=mode_name,
+    safe_modes=SAFE_MODES,
+    stick_modes=STICK_MODES,
 )

@@ -24,7 +24,7 @@ import logging
 import math
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import get_args
 
 from companion.daemon.machine import (
@@ -40,7 +40,7 @@ from companion.errors import LinkError
 from companion.estimate import Drop, Estimate, fold_checked
 from companion.mavlink import events as ev
 from companion.mavlink.autopilot import AutopilotName, Flavour, flavour_by_name, flavour_for
-from companion.mavlink.codec import MavlinkCodec
+from companion.mavlink.codec import MavlinkCodec, decode_param
 from companion.mavlink.link import Address, Backoff, MavlinkLink
 from companion.mavlink.signing import (
     SigningError,
@@ -50,7 +50,7 @@ from companion.mavlink.signing import (
 )
 from companion.mavlink.url import LinkUrl
 from companion.ratelimit import RateLimitedLogger
-from companion.types import VelocityCommand
+from companion.types import FloatArray, VelocityCommand
 
 logger = logging.getLogger(__name__)
 
@@ -70,6 +70,11 @@ _SIGNING_SAVE_PERIOD_S = 10.0
 """How often the signing timestamp is saved (a restart signs from one minute past it)."""
 
 
+def _action_mode_name(flavour: Flavour, action: SafeAction) -> str:
+    mode = flavour.action_mode(action)
+    return next((n for n, m in flavour.safe_modes.items() if m == mode), str(mode))
+
+
 class MavlinkVehicle:
     """One vehicle over MAVLink.
 
@@ -84,6 +89,8 @@ class MavlinkVehicle:
         backoff: Waits between attempts to reopen a lost TCP / serial link.
         clock: Monotonic clock (receive stamps).
         wall_clock: Unix time (the signing timestamp follows it).
+        action_modes: Per autopilot name, the mode name of each safe action (the flavour's
+            defaults otherwise).
     """
 
     def __init__(
@@ -99,6 +106,7 @@ class MavlinkVehicle:
         backoff: Backoff | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
+        action_modes: Mapping[str, Mapping[str, str]] | None = None,
     ) -> None:
         self.codec = MavlinkCodec(system_id=system_id or vehicle_system_id or 1)
         self.link = MavlinkLink(url, self._on_events, self.codec, clock, backoff=backoff)
@@ -126,6 +134,10 @@ class MavlinkVehicle:
         self._wall_clock = wall_clock
         self._next_signing_save_s = -math.inf
         self._signing_save: asyncio.Future[None] | None = None
+        self._action_modes = action_modes or {}
+        self._mode_ack_s = -math.inf
+        self._params: dict[str, float] = {}
+        self._raw_params: dict[str, tuple[float, int]] = {}
 
     # -- VehicleLink properties ----------------------------------------------------------------
 
@@ -158,6 +170,16 @@ class MavlinkVehicle:
     def bad_messages(self) -> int:
         """See `VehicleLink.bad_messages`."""
         return self.codec.stats.dropped
+
+    @property
+    def mode_ack_s(self) -> float:
+        """See `VehicleLink.mode_ack_s`."""
+        return self._mode_ack_s
+
+    @property
+    def param_values(self) -> Mapping[str, float]:
+        """See `VehicleLink.param_values`."""
+        return self._params
 
     @property
     def connected(self) -> bool:
@@ -272,15 +294,51 @@ class MavlinkVehicle:
             elif isinstance(e, ev.Heartbeat):
                 self._update.set()
             elif (
-                isinstance(e, ev.CommandAck) and e.command == ev.MAV_CMD_DO_SET_MODE and e.accepted
+                isinstance(e, ev.CommandAck)
+                and e.command == ev.MAV_CMD_DO_SET_MODE
+                and e.accepted
+                and self._ack_is_ours(e)
             ):
                 self._mode_accepted = True
+                self._mode_ack_s = rx_s
                 self._update.set()
+            elif isinstance(e, ev.ParamValue):
+                self._raw_params[e.name] = (e.wire_value, e.param_type)
+                self._decode_params()
             elif isinstance(e, ev.StatusText):
                 logger.info("vehicle says: %s", e.text)
         self._estimate = est
         if pose_in and self._pose_listener is not None:
             self._pose_listener()
+
+    def _ack_is_ours(self, ack: ev.CommandAck) -> bool:
+        """An ACK for our command, not for a ground station's (targets 0: not filled in)."""
+        if ack.target_system == 0 and ack.target_component == 0:
+            return True
+        return (ack.target_system, ack.target_component) == (
+            self.codec.system_id,
+            self.codec.component_id,
+        )
+
+    def _decode_params(self) -> None:
+        if self.flavour is None:
+            return  # the encoding (PX4 bytewise, ArduPilot cast) is known once detected
+        bytewise = self.flavour.name == "px4"
+        for name, (wire, ptype) in self._raw_params.items():
+            self._params[name] = decode_param(wire, ptype, bytewise)
+
+    def request_params(self, names: tuple[str, ...]) -> None:
+        """See `VehicleLink.request_params`."""
+        est = self._estimate
+        if self.flavour is None:
+            return
+        for name in names:
+            self._raw_params.pop(name, None)
+            self._params.pop(name, None)
+            logger.info("reading parameter %s", name)
+            self.link.send(
+                self.codec.encode_param_request_read(est.system_id, est.component_id, name)
+            )
 
     def _ignore(self, e: ev.Event, drop: Drop, addr: Address | None) -> None:
         """Count an event the estimate did not take; say so when it matters."""
@@ -376,12 +434,15 @@ class MavlinkVehicle:
                 f"expected a {self._expected.name} autopilot, the vehicle is {flavour.name}"
             )
             return
-        self.flavour = flavour
+        modes = self._action_modes.get(flavour.name)
+        self.flavour = flavour.with_action_modes(modes) if modes else flavour
+        self._decode_params()
         if self._adopt_sysid:
             self.codec.set_system_id(est.system_id)
         logger.info(
-            "vehicle detected: %s, system %d component %d, mode %s",
+            "vehicle detected: %s, system %d component %d, mode %s; safe actions: %s",
             flavour.name, est.system_id, est.component_id, flavour.mode_name(est.custom_mode),
+            ", ".join(f"{a} = {_action_mode_name(self.flavour, a)}" for a in _ACTIONS),
         )  # fmt: skip
 
     def _watch_pose_rate(self, now_s: float) -> None:
@@ -426,12 +487,20 @@ class MavlinkVehicle:
 
     # -- sending -------------------------------------------------------------------------------
 
-    def send_setpoint(self, command: VelocityCommand, now_s: float) -> float | None:
+    def send_setpoint(
+        self, command: VelocityCommand, now_s: float, pos_ned_m: FloatArray | None = None
+    ) -> float | None:
         """See `VehicleLink.send_setpoint` (time_boot_ms is our own monotonic time)."""
         est = self._estimate
         if self.flavour is None:
             return None
-        data = self.codec.encode_velocity_setpoint(command, now_s, est.system_id, est.component_id)
+        sysid, compid = est.system_id, est.component_id
+        if pos_ned_m is None:
+            data = self.codec.encode_velocity_setpoint(command, now_s, sysid, compid)
+        else:
+            data = self.codec.encode_position_velocity_setpoint(
+                command, pos_ned_m, now_s, sysid, compid
+            )
         handed_s = self._clock()
         return handed_s if self.link.send(data) else None
 

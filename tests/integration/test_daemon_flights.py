@@ -44,7 +44,7 @@ def test_auto_engagement_flies_the_scenario_to_the_goal_without_collision(
     assert s["final_distance_m"] <= report["goal"]["tolerance_m"] + 0.1
     assert result.daemon.final_state.value == "holding"
     # The stop at the end handed the vehicle to the autopilot's hold mode.
-    assert report["modes"][-1]["mode"] in ("AUTO.LOITER", "LOITER")
+    assert report["modes"][-1]["mode"] in ("AUTO.LOITER", "BRAKE")
     assert result.daemon.stop_action_sent
     # Every tick is in the flight log, and the figures were drawn from it.
     with (tmp_path / "flight_log.csv").open() as fh:

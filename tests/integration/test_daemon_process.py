@@ -90,7 +90,7 @@ def test_sigterm_commands_the_safe_action_exits_0_and_completes_the_log(
     out, err = proc.communicate(timeout=10.0)
     assert proc.returncode == 0, err
     assert "Traceback" not in err
-    hold = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}[vehicle.vehicle.config.autopilot]
+    hold = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}[vehicle.vehicle.config.autopilot]
     vehicle.wait_for(lambda v: v.mode_name == hold, timeout_s=3.0)
     assert "stopped in navigating" in out or "stopped in holding" in out
     with (tmp_path / "log.csv").open() as fh:

@@ -24,7 +24,7 @@ from sitl_mock.faults import FaultConfig
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 EXTERNAL = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
-HOLD = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}
+HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 

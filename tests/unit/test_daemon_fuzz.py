@@ -182,12 +182,14 @@ def well_formed(mav: mavlink2.MAVLink, t_ms: int, x: float) -> bytes:
 @given(noise=st.lists(st.one_of(message(), st.binary(max_size=40)), min_size=1, max_size=30))
 def test_the_daemon_tick_on_a_fuzzed_link_sends_only_finite_setpoints(noise: list[bytes]) -> None:
     clock = Clock()
-    mission = demo_mission(CONFIGS / "paper_exp1.yaml", 14580, {"control": {"early_wake": False}})
+    # No autopilot answers here: the pre-flight parameter check is off.
+    overrides = {"control": {"early_wake": False}, "failsafe": {"max_setpoint_loss_s": None}}
+    mission = demo_mission(CONFIGS / "paper_exp1.yaml", 14580, overrides)
     vehicle = MavlinkVehicle(parse_url("udpout:127.0.0.1:14580"), clock=clock)
     daemon = Daemon(mission, vehicle=vehicle, clock=clock)
     vehicle.link.connected = True  # as if open: no socket in this test
     sent: list[Any] = []
-    vehicle.send_setpoint = lambda cmd, now_s: sent.append(cmd) or None  # type: ignore[method-assign]
+    vehicle.send_setpoint = lambda cmd, now_s, pos=None: sent.append(cmd) or None  # type: ignore[method-assign]
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     k = 0
     while daemon.memory.state != State.NAVIGATING:  # a clean link first: engage and fly

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.mavlink import events as ev
-from companion.mavlink.codec import MavlinkCodec
+from companion.mavlink.codec import MavlinkCodec, decode_param
 from companion.types import VelocityCommand, vec3
 
 
@@ -297,4 +298,43 @@ def test_a_new_stream_more_than_a_minute_behind_us_is_a_replay() -> None:
     assert (
         len(codec.receive_data(packed(recent, recent_sink, recent.heartbeat_encode(2, 3, 0, 4, 4))))
         == 1
+    )
+
+
+def test_position_velocity_setpoint_carries_both_with_mask_0x05c0() -> None:
+    cmd = VelocityCommand(vec3(1.0, -0.5, 0.25), 0.3)
+    data = MavlinkCodec(system_id=1).encode_position_velocity_setpoint(
+        cmd, vec3(10.0, -2.0, -3.0), 1.234, 1, 1
+    )
+    msg = parse_one(data)
+    assert msg.type_mask == 0x05C0 and msg.coordinate_frame == 1  # type: ignore[attr-defined]
+    assert (msg.x, msg.y, msg.z) == pytest.approx((10.0, -2.0, -3.0))  # type: ignore[attr-defined]
+    assert (msg.vx, msg.vy, msg.vz) == pytest.approx((1.0, -0.5, 0.25))  # type: ignore[attr-defined]
+    assert msg.yaw_rate == pytest.approx(0.3)  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="non-finite"):
+        MavlinkCodec().encode_position_velocity_setpoint(cmd, vec3(math.nan, 0, 0), 0.0, 1, 1)
+
+
+def test_param_request_read_asks_by_name_and_param_value_decodes_both_encodings() -> None:
+    msg = parse_one(MavlinkCodec().encode_param_request_read(1, 1, "GUID_TIMEOUT"))
+    assert msg.param_id == "GUID_TIMEOUT" and msg.param_index == -1  # type: ignore[attr-defined]
+    with pytest.raises(ValueError):
+        MavlinkCodec().encode_param_request_read(1, 1, "A" * 17)
+    mav, sink = vehicle()
+    five_bytewise = struct.unpack("<f", struct.pack("<i", 5))[0]
+    data = packed(mav, sink, mav.param_value_encode(b"COM_OBL_RC_ACT", five_bytewise, 6, 40, 3))
+    (pv,) = MavlinkCodec().receive_data(data)
+    assert isinstance(pv, ev.ParamValue) and pv.name == "COM_OBL_RC_ACT" and pv.param_type == 6
+    assert decode_param(pv.wire_value, pv.param_type, bytewise=True) == 5.0  # PX4
+    assert decode_param(3.0, 6, bytewise=False) == 3.0  # ArduPilot casts
+    assert decode_param(0.75, 9, bytewise=True) == 0.75  # floats are floats
+
+
+def test_command_ack_keeps_its_target_to_tell_our_acks_from_a_gcs_one() -> None:
+    mav, sink = vehicle()
+    data = packed(mav, sink, mav.command_ack_encode(176, 0, 0, 0, 255, 190))
+    (ack,) = MavlinkCodec().receive_data(data)
+    assert isinstance(ack, ev.CommandAck) and (ack.target_system, ack.target_component) == (
+        255,
+        190,
     )

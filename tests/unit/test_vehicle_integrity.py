@@ -176,7 +176,9 @@ def test_backoff_doubles_to_its_cap_with_jitter_below_the_base() -> None:
 
 def test_a_reboot_in_flight_is_a_pose_stale_failsafe_even_if_the_new_pose_is_already_in() -> None:
     clock = Clock()
-    mission = demo_mission(CONFIGS / "paper_exp1.yaml", 14580, {"control": {"early_wake": False}})
+    # No autopilot answers parameter reads here: the pre-flight check is off.
+    overrides = {"control": {"early_wake": False}, "failsafe": {"max_setpoint_loss_s": None}}
+    mission = demo_mission(CONFIGS / "paper_exp1.yaml", 14580, overrides)
     v = MavlinkVehicle(parse_url("udpout:127.0.0.1:14580"), clock=clock)
     daemon = Daemon(mission, vehicle=v, clock=clock)
     v.link.connected = True  # as if open: no socket in this test
