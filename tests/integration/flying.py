@@ -23,7 +23,7 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 @contextlib.asynccontextmanager
 async def flight(
     autopilot: str = "px4",
-    scenario: str = "paper_exp1",
+    scenario: str | Path = "paper_exp1",
     mission: dict[str, Any] | None = None,
     mock: dict[str, Any] | None = None,
     law: Callable[[Any], Any] | None = None,
@@ -35,7 +35,7 @@ async def flight(
 
     Args:
         autopilot: The mock's personality.
-        scenario: A scenario in ``configs/``.
+        scenario: A scenario in ``configs/`` by name, or a scenario file.
         mission: Mission overrides (dicts merge one level deep).
         mock: `MockConfig` overrides.
         law: Wraps the mission's law (fault injection).
@@ -43,7 +43,7 @@ async def flight(
         on_status: The daemon's status callback.
         daemon_options: More `Daemon` keyword arguments (``notifier``, ``obstacles``...).
     """
-    path = CONFIGS / f"{scenario}.yaml"
+    path = scenario if isinstance(scenario, Path) else CONFIGS / f"{scenario}.yaml"
     vehicle = ThreadedMockVehicle(mock_config(path, autopilot, **(mock or {})))
     vehicle.start()
     task: asyncio.Task[Any] | None = None
@@ -80,3 +80,9 @@ async def until(pred: Callable[[], bool], timeout_s: float, what: str) -> float:
 def setpoints_received(vehicle: ThreadedMockVehicle) -> int:
     """SET_POSITION_TARGET_LOCAL_NED messages the mock has received so far."""
     return vehicle.counters().get("rx.SET_POSITION_TARGET_LOCAL_NED", 0)
+
+
+def commands_received(vehicle: ThreadedMockVehicle) -> int:
+    """COMMAND_LONG / COMMAND_INT / SET_MODE messages the mock received (mode, arm, streams...)."""
+    c = vehicle.counters()
+    return c.get("rx.COMMAND_LONG", 0) + c.get("rx.COMMAND_INT", 0) + c.get("rx.SET_MODE", 0)

@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
@@ -103,20 +104,29 @@ def test_sigterm_commands_the_safe_action_exits_0_and_completes_the_log(
 
 
 @pytest.mark.parametrize("vehicle", ["px4", "ardupilot"], indirect=True)
-def test_sigkill_mid_flight_hands_the_vehicle_to_the_autopilot_setpoint_loss_failsafe(
+def test_sigkill_mid_flight_stops_the_vehicle_within_the_setpoint_loss_bound(
     vehicle: ThreadedMockVehicle, tmp_path: Path
 ) -> None:
     proc = fly_until_moving(vehicle, tmp_path)
     proc.kill()
-    proc.wait(timeout=5.0)
+    at_kill = vehicle.truth()
     killed = time.monotonic()
-    if vehicle.vehicle.config.autopilot == "px4":
-        # COM_OF_LOSS_T (1 s): PX4 leaves OFFBOARD for Hold.
-        vehicle.wait_for(lambda v: v.mode_name != "OFFBOARD", timeout_s=2.5)
-    # ArduCopter GUID_TIMEOUT (3 s): velocity to zero, still in GUIDED.
-    vehicle.wait_for(lambda v: speed(v) < 0.1, timeout_s=6.0)
-    assert time.monotonic() - killed < 6.5
-    assert vehicle.armed()
+    proc.wait(timeout=5.0)
+    # The fastest the vehicle went afterwards: it may still be speeding up to the last command.
+    v_max = float(np.linalg.norm(at_kill.vel_ned_m_s))
+    farthest = 0.0
+    while time.monotonic() - killed < 5.0:
+        t = vehicle.truth()
+        farthest = max(farthest, float(np.linalg.norm(t.pos_ned_m - at_kill.pos_ned_m)))
+        v_max = max(v_max, float(np.linalg.norm(t.vel_ned_m_s)))
+        time.sleep(0.02)
+    # The README's set-up (the demo's): GUID_TIMEOUT / COM_OF_LOSS_T 1 s, then PX4 holds
+    # (COM_OBL_RC_ACT 5) and ArduCopter zeroes the velocity in GUIDED. Flying on for 1 s and
+    # braking from v (the mock's 0.5 s velocity time constant) bound the distance.
+    assert farthest <= v_max * (1.0 + 0.5) + 0.15, (farthest, v_max)
+    assert speed(vehicle) < 0.1  # stopped
+    mode = {"px4": "AUTO.LOITER", "ardupilot": "GUIDED"}[vehicle.vehicle.config.autopilot]
+    assert vehicle.mode_name() == mode and vehicle.armed()
     assert vehicle.report()["collisions"] == []
 
 
