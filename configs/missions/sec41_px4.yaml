@@ -1,8 +1,11 @@
 # The paper's Section 4.1 scenario flown by the daemon on a PX4 vehicle (or `sitl-mock`).
 #
 #   sitl-mock --autopilot px4 --scenario configs/paper_sec41.yaml --udp-listen 127.0.0.1:14580 \
-#             --udp-target 127.0.0.1:14540
+#             --udp-target 127.0.0.1:14540 --param COM_OBL_RC_ACT=5
 #   companion run configs/missions/sec41_px4.yaml
+#
+# COM_OBL_RC_ACT=5 (Hold when our setpoints stop), on a real PX4 too: the daemon refuses the
+# default 0 (Position mode flies the pilot's sticks; an idle throttle descends).
 #
 # `engagement: wait`: the daemon streams neutral setpoints and waits until the pilot switches
 # to OFFBOARD; then it arms (if needed), climbs to takeoff_height_m and flies the goals.
@@ -35,8 +38,11 @@ failsafe:
   heartbeat_timeout_s: 5.0
   overrun_streak: 5
   actions: {pose_stale: hold, heartbeat_lost: hold, command_invalid: hold, safety_zone: hold,
-            geofence: rtl, overrun: hold, obstacles_stale: hold}
+            geofence: rtl, overrun: hold, obstacles_stale: hold, min_height: hold}
   on_stop: hold
+  modes: {px4: {hold: AUTO.LOITER, land: AUTO.LAND, rtl: AUTO.RTL}}   # no stick modes
+  min_height_margin_m: 0.5          # min_height fires below vehicle.min_height_m - this
+  max_setpoint_loss_s: 1.0          # refuse COM_OF_LOSS_T above it (null: no check)
 # The default law flies inside the geofence and above vehicle.min_height_m, 0.3 m in from each
 # (controller.safety.keep_in_margin_m); the geofence failsafe acts only if the vehicle leaves it.
 geofence: {type: cylinder, center_ne_m: [0, 0], radius_m: 30, min_height_m: -1, max_height_m: 20}

@@ -3,7 +3,7 @@
 #   companion run configs/missions/sec41_tracks_px4.yaml      # listens on tcp/127.0.0.1:7447
 #   sitl-mock --autopilot px4 --scenario configs/paper_sec41.yaml --udp-listen 127.0.0.1:14580 \
 #             --udp-target 127.0.0.1:14540 --zenoh-connect tcp/127.0.0.1:7447 \
-#             --zenoh-multicast off --scenario-clock at-start
+#             --zenoh-multicast off --scenario-clock at-start --param COM_OBL_RC_ACT=5
 #
 # The scenario still gives the goal and the vehicle limits; its scripted obstacles are NOT used
 # (obstacles_from: tracks), they arrive from the mock's publisher as source "sim".

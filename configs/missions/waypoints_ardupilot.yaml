@@ -1,8 +1,12 @@
 # Three goals in a row on ArduCopter (SITL's TCP port), the last one given as latitude,
 # longitude and altitude (converted with the vehicle's EKF origin), then land.
 #
-#   sitl-mock --autopilot ardupilot --tcp-listen 127.0.0.1:5760
+#   sitl-mock --autopilot ardupilot --tcp-listen 127.0.0.1:5760 --param GUID_TIMEOUT=1
 #   companion run configs/missions/waypoints_ardupilot.yaml
+#
+# GUID_TIMEOUT=1 on a real ArduCopter too: with its default 3 s a dead daemon's vehicle flies
+# its last velocity 3 s on, and the daemon refuses to engage (failsafe.max_setpoint_loss_s 1 s).
+# The hold is BRAKE (LOITER flies the sticks).
 version: 1
 name: waypoints-ardupilot
 connection: {url: "tcp:127.0.0.1:5760"}

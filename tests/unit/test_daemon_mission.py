@@ -49,6 +49,10 @@ def test_defaults_are_the_documented_ones() -> None:
     assert c.control.rate_hz == 50.0 and c.failsafe.pose_timeout_s == 0.3
     assert c.failsafe.on_stop == "hold" and c.failsafe.actions.geofence == "rtl"
     assert m.goals[0].tolerance_m == 0.15  # from the scenario's goal
+    assert c.vehicle.min_height_m == 1.0 and c.failsafe.min_height_margin_m == 0.5
+    assert c.failsafe.max_setpoint_loss_s == 1.0 and c.failsafe.actions.min_height == "hold"
+    assert c.failsafe.modes.ardupilot.hold == "BRAKE" and c.failsafe.modes.px4.hold == "AUTO.LOITER"
+    assert c.control.setpoint == "position_velocity" and c.control.setpoint_lookahead_s == 0.0
 
 
 def test_errors_name_every_bad_field() -> None:
