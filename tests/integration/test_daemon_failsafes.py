@@ -83,6 +83,17 @@ async def stays(pred: Any, seconds: float, what: str) -> None:
         await asyncio.sleep(0.05)
 
 
+async def pilot_takes_over(vehicle: ThreadedMockVehicle, daemon: Any, mode: str) -> None:
+    """The pilot centres the sticks and picks ``mode``; the daemon yields and stays quiet."""
+    vehicle.set_sticks(rc.centred_channels())
+    vehicle.pilot_override(mode)
+    await until(lambda: daemon.memory.state == State.YIELDED, 2.5, "yielded")
+    commands, setpoints = commands_received(vehicle), setpoints_received(vehicle)
+    await stays(lambda: vehicle.mode_name() == mode, 3.0, f"the pilot's {mode}")
+    assert commands_received(vehicle) == commands  # no mode, arm or takeoff command...
+    assert setpoints_received(vehicle) == setpoints  # ...and no setpoint
+
+
 # -- the failsafes ------------------------------------------------------------------------------
 
 
@@ -168,13 +179,8 @@ async def test_a_pilot_who_takes_over_after_a_failsafe_keeps_the_vehicle(autopil
         vehicle.blackout(1.0)
         await until(lambda: vehicle.mode_name() == HOLD[autopilot], 5.0, "our hold")
         await until(lambda: daemon.memory.cmd_confirmed, 2.5, "hold confirmed")
-        vehicle.set_sticks(rc.centred_channels())  # the pilot at the sticks...
-        vehicle.pilot_override(PILOT[autopilot])  # ...flips the mode switch
-        await until(lambda: daemon.memory.state == State.YIELDED, 2.5, "yielded")
+        await pilot_takes_over(vehicle, daemon, PILOT[autopilot])
         assert "after failsafe: pose stale" in daemon.memory.reason
-        commands, setpoints = commands_received(vehicle), setpoints_received(vehicle)
-        await stays(lambda: vehicle.mode_name() == PILOT[autopilot], 3.0, "the pilot's mode")
-        assert commands_received(vehicle) == commands and setpoints_received(vehicle) == setpoints
 
 
 async def test_a_pilot_who_takes_over_after_arrival_is_not_overridden() -> None:
@@ -183,12 +189,7 @@ async def test_a_pilot_who_takes_over_after_arrival_is_not_overridden() -> None:
         await until(lambda: daemon.memory.state == State.ARRIVED, 40.0, "arrival")
         await until(lambda: vehicle.mode_name() == "LAND", 3.0, "landing")
         await until(lambda: daemon.memory.cmd_confirmed, 2.5, "land confirmed")
-        vehicle.set_sticks(rc.centred_channels())
-        vehicle.pilot_override("LOITER")
-        await until(lambda: daemon.memory.state == State.YIELDED, 2.5, "yielded")
-        commands = commands_received(vehicle)
-        await stays(lambda: vehicle.mode_name() == "LOITER", 3.0, "the pilot's LOITER")
-        assert commands_received(vehicle) == commands
+        await pilot_takes_over(vehicle, daemon, "LOITER")
         assert not vehicle.truth().on_ground  # LOITER with centred sticks holds
 
 
@@ -199,12 +200,7 @@ async def test_a_pilot_who_picks_a_mode_during_engagement_stops_it() -> None:
         await until(lambda: daemon.memory.step == Step.SET_MODE, 15.0, "asking for OFFBOARD")
         await asyncio.sleep(2.0)  # refused and retried
         assert daemon.memory.state == State.ENGAGING and vehicle.mode_name() == "POSCTL"
-        vehicle.set_sticks(rc.centred_channels())
-        vehicle.pilot_override("ALTCTL")
-        await until(lambda: daemon.memory.state == State.YIELDED, 2.5, "yielded")
-        commands = commands_received(vehicle)
-        await stays(lambda: vehicle.mode_name() == "ALTCTL", 4.0, "the pilot's mode")
-        assert commands_received(vehicle) == commands
+        await pilot_takes_over(vehicle, daemon, "ALTCTL")
         assert not vehicle.armed()
 
 
