@@ -345,7 +345,7 @@ class Daemon:
             takeoff_height_m=cfg.takeoff_height_m,
             takeoff_tolerance_m=min(0.3, 0.25 * cfg.takeoff_height_m),
             overrun_streak_limit=fs.overrun_streak,
-            min_height_m=cfg.vehicle.min_height_m,
+            min_height_m=mission.min_height_m,  # one source of truth: mission, scenario, 1 m
             min_height_margin_m=fs.min_height_margin_m,
         )
         self.machine = Machine(self._params)

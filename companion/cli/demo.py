@@ -143,8 +143,6 @@ def demo_mission(
         "engagement": "auto",
         "takeoff_height_m": max(0.5, -scen.vehicle.start_ned_m[2]),
         "end_action": "hold",
-        # The paper's experiments fly indoors at 0.9-1 m: their floor is half the start height.
-        "vehicle": {"min_height_m": min(1.0, 0.5 * max(0.5, -scen.vehicle.start_ned_m[2]))},
     }
     for key, value in (overrides or {}).items():
         if isinstance(value, dict) and isinstance(data.get(key), dict):
