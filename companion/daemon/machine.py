@@ -140,7 +140,8 @@ class MachineParams:
         engage_timeout_s: Longest wait for each engage step before giving up.
         takeoff_timeout_s: Longest takeoff.
         overrun_streak_limit: Consecutive loop overruns that trigger the overrun failsafe.
-        max_action_attempts: Retries of a failsafe / end-action mode command.
+        max_action_attempts: Retries of a failsafe / end-action mode command while the
+            autopilot's heartbeat is fresh (those sent without it are not counted).
         stream_request_s: Period of stream requests while waiting for a position.
         min_height_m: Lowest height above home while navigating or holding (None: no limit).
         min_height_margin_m: How far below ``min_height_m`` the failsafe fires.
@@ -661,7 +662,13 @@ class Machine:
         if self._ack_since_sent(mem, obs):
             return (), mem, False  # accepted: the next heartbeat shows it (or the pilot)
         sent_s = mem.cmd_sent_s if math.isfinite(mem.cmd_sent_s) else obs.now_s
-        mem = replace(mem, attempts=mem.attempts + 1, last_command_s=obs.now_s, cmd_sent_s=sent_s)
+        # A command sent while the heartbeat is stale may cross (a heartbeat-only loss) or be
+        # lost with the link: it does not use up an attempt, so a long outage cannot exhaust
+        # them and the action is still commanded once the vehicle is heard again.
+        used = 1 if obs.heartbeat_fresh else 0
+        mem = replace(
+            mem, attempts=mem.attempts + used, last_command_s=obs.now_s, cmd_sent_s=sent_s
+        )
         return (SetMode(action),), mem, False
 
     def _arrived(self, mem: Memory, obs: Observation) -> tuple[Decision, Memory]:

@@ -143,6 +143,27 @@ def test_heartbeat_loss_then_a_pilot_mode_when_it_returns_is_not_overridden() ->
     assert p.tick().state == State.YIELDED
 
 
+def test_a_long_outage_does_not_use_up_the_hold_commands_it_comes_back_to() -> None:
+    # The link is down for 30 s (30 retries into the void), then the vehicle is heard again,
+    # still in GUIDED: the hold is commanded again (no attempt was used without a heartbeat).
+    p = Pilot()
+    p.navigating()
+    p.tick(heartbeat_fresh=False)
+    p.ticks(1500, heartbeat_fresh=False)
+    assert p.mem.state == State.FAILSAFE and p.mode == GUIDED
+    sent = commands(p.ticks(100))  # 2 s with the heartbeat back
+    assert sent and set(sent) == {SetMode("hold")}
+    p.mode = BRAKE
+    assert not commands(p.ticks(200))  # confirmed: nothing more
+
+
+def test_hold_commands_with_a_fresh_heartbeat_stop_after_max_action_attempts() -> None:
+    p = Pilot(max_action_attempts=3)
+    p.navigating()
+    sent = commands([p.tick(dt=1.0, pose_fresh=False) for _ in range(10)])
+    assert sent == [SetMode("hold")] * 3
+
+
 # -- arrived -> pilot -----------------------------------------------------------------------
 
 
