@@ -31,6 +31,7 @@ import os
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -44,11 +45,15 @@ from typing import Any
 import yaml
 from pymavlink import mavutil
 
+from companion.cli.demo import SETUP_PARAMS
 from companion.scenario import Circle, Linear, Motion, Static
 from sitl_mock.obstacle_publisher import ZenohOptions, encode_payload, obstacle_key, track_payload
 from sitl_mock.obstacle_publisher import zenoh_config as _zenoh_config
 
 ROOT = Path(__file__).resolve().parents[2]
+
+# PX4 integer parameters the tier sets (their PARAM_SET carries the integer's bytes).
+PX4_INT_PARAMS = frozenset({"COM_OBL_RC_ACT", "NAV_RCL_ACT"})
 
 ENV_ARDUPILOT_BIN = "ARDUPILOT_SITL_BIN"
 ENV_ARDUPILOT_DEFAULTS = "ARDUPILOT_SITL_DEFAULTS"
@@ -429,15 +434,29 @@ class GroundLink:
         else:  # ArduPilot: the mode number
             self.command(176, 1.0, float(mode))
 
-    def set_param(self, name: str, value: float, timeout_s: float = 5.0) -> None:
-        """PARAM_SET and wait for the PARAM_VALUE that confirms it."""
+    def set_param(
+        self, name: str, value: float, timeout_s: float = 5.0, int32: bool = False
+    ) -> None:
+        """PARAM_SET and wait for the PARAM_VALUE that confirms it.
+
+        ``int32``: PX4's integer parameters, whose value travels as the integer's bytes in the
+        float field (PX4 refuses a PARAM_SET whose type differs from the parameter's).
+        """
+        wire, kind = value, 9  # MAV_PARAM_TYPE_REAL32
+        if int32:
+            wire, kind = struct.unpack("<f", struct.pack("<i", int(value)))[0], 6
+
+        def confirmed() -> bool:
+            got = self.params.get(name)
+            if got is None:
+                return False
+            if int32:  # bit for bit (a denormal is within any tolerance of 0)
+                return struct.pack("<f", got) == struct.pack("<f", wire)
+            return abs(got - value) < 1e-4
+
         self.params.pop(name, None)
-        self._send(lambda m: m.param_set_send(self.target_system, 1, name.encode(), value, 9))
-        wait_for(
-            lambda: abs(self.params.get(name, math.nan) - value) < 1e-4,
-            timeout_s,
-            f"parameter {name} = {value}",
-        )
+        self._send(lambda m: m.param_set_send(self.target_system, 1, name.encode(), wire, kind))
+        wait_for(confirmed, timeout_s, f"parameter {name} = {value}")
 
     def get_param(self, name: str, timeout_s: float = 5.0) -> float:
         """PARAM_REQUEST_READ."""
@@ -827,6 +846,14 @@ class Flight:
         self.ground.set_sticks(sticks)
         self.ground.wait_armable(timeout_s)
         self.armable_after_s = time.monotonic() - t0
+        self.set_up_vehicle()
+
+    def set_up_vehicle(self, **override: float) -> None:
+        """Set the parameters the README asks users to set (the daemon's pre-flight check
+        refuses the firmware defaults): ArduCopter ``GUID_TIMEOUT`` 1 s, PX4 ``COM_OBL_RC_ACT``
+        5 (Hold). ``override``: other values or parameters for a case."""
+        for name, value in (SETUP_PARAMS[self.sitl.autopilot] | override).items():
+            self.ground.set_param(name, value, int32=name in PX4_INT_PARAMS)
 
     def start_daemon(self, mission: dict[str, Any]) -> Daemon:
         """Write the mission and start ``companion run``."""

@@ -20,19 +20,10 @@ from sitl_harness import STICKS_AT_REST, STICKS_CENTRED, Flight
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(420)]
 
-ISSUE9_HOLD = (
-    "issue 9: the ArduCopter hold is LOITER, which flies the sticks: with the "
-    "throttle at the bottom it descends (BRAKE does not)"
-)
-ISSUE9_PILOT = (
-    "issue 9: after an unrequested mode the daemon must send no mode, arm, takeoff "
-    "or setpoint again; today it re-commands its own mode in this state"
-)
 ISSUE9_FAILSTOP = (
-    "issue 9: fail-stop, the vehicle must stop within 0.5 m at 1 m/s after the "
-    "daemon dies (or the daemon refuses a setpoint-loss timeout that is longer)"
+    "issue 9: fail-stop within 0.5 m at 1 m/s after SIGKILL is not met at the daemon's default "
+    "setpoint-loss limit of 1 s (the autopilot flies the last setpoint that long)"
 )
-ISSUE9_KEEPIN = "issue 9: keep-in limits (geofence, min height) in the safety filter"
 
 Booted = Callable[..., Flight]
 Record = Callable[..., None]
@@ -154,12 +145,10 @@ def test_failsafe_hold_without_and_with_pilot(
     sticks: str,
     booted: Booted,
     record: Record,
-    request: pytest.FixtureRequest,
 ) -> None:
     """A failsafe's hold stops the vehicle and keeps its height, whatever the sticks say."""
     if autopilot == "px4" and sticks == "centred":
         pytest.skip("PX4 hold (AUTO.LOITER) is stick-free; one stick case suffices")
-    xfail_if(request, autopilot == "ardupilot" and sticks == "rest", ISSUE9_HOLD)
     f = booted(autopilot)
     goal = (20.0, 0.0, -3.0)
     zport = h.free_port()
@@ -192,11 +181,8 @@ def test_failsafe_hold_without_and_with_pilot(
 
 
 @pytest.mark.parametrize("state", ["engaging", "navigating", "holding", "failsafe", "arrived"])
-def test_pilot_override_is_final(
-    state: str, booted: Booted, record: Record, request: pytest.FixtureRequest
-) -> None:
+def test_pilot_override_is_final(state: str, booted: Booted, record: Record) -> None:
     """ArduCopter: once the pilot picks a mode, the daemon never changes it again."""
-    xfail_if(request, state in ("failsafe", "arrived"), ISSUE9_PILOT)
     f = booted("ardupilot")
     goal = (10.0, 0.0, -3.0)
     zport = h.free_port()
@@ -252,7 +238,7 @@ def test_pilot_override_is_final(
 # ----------------------------------------------------------------------------------- signals
 
 
-def _cruise_then(f: Flight, autopilot: str, max_speed: float) -> h.Sample:
+def _cruise_then(f: Flight, autopilot: str, max_speed: float, **extra: Any) -> h.Sample:
     goal = (40.0, 0.0, -3.0)
     limits = {
         "max_speed_m_s": max_speed,
@@ -261,19 +247,30 @@ def _cruise_then(f: Flight, autopilot: str, max_speed: float) -> h.Sample:
         "max_pitch_rate_rad_s": 1.5,
         "tau_s": 0.4,
     }
-    h.engage(f, cruise(f, goal, limits=limits))
+    h.engage(f, cruise(f, goal, limits=limits, **extra))
     h.wait_for(lambda: h.speed_h(f.ground.last()) > 0.9 * max_speed, 40.0, f"{max_speed} m/s")
     time.sleep(1.0)
     return f.ground.last()
 
 
+@pytest.mark.parametrize("limit", ["1s", "0.3s"])
 def test_sigkill_stopping_distance(
-    autopilot: str, booted: Booted, record: Record, request: pytest.FixtureRequest
+    autopilot: str, limit: str, booted: Booted, record: Record, request: pytest.FixtureRequest
 ) -> None:
-    """The daemon dies at 1 m/s: the vehicle must stop within 0.5 m and stay airborne."""
-    xfail_if(request, True, ISSUE9_FAILSTOP)
+    """The daemon dies at 1 m/s: the vehicle must stop within 0.5 m and stay airborne.
+
+    ``1s``: the set-up the README asks for (``GUID_TIMEOUT`` 1 s; PX4 ``COM_OF_LOSS_T`` 1 s
+    default, ``COM_OBL_RC_ACT`` 5), the daemon's default ``max_setpoint_loss_s``. ``0.3s``: the
+    tight set-up (both timeouts 0.3 s, ``max_setpoint_loss_s: 0.3``).
+    """
+    xfail_if(request, limit == "1s" or autopilot == "px4", ISSUE9_FAILSTOP)
+    tight = limit == "0.3s"
     f = booted(autopilot)
-    before = _cruise_then(f, autopilot, 1.0)
+    if tight:
+        f.set_up_vehicle(
+            **{"ardupilot": {"GUID_TIMEOUT": 0.3}, "px4": {"COM_OF_LOSS_T": 0.3}}[autopilot]
+        )
+    before = _cruise_then(f, autopilot, 1.0, failsafe={"max_setpoint_loss_s": 0.3} if tight else {})
     assert f.daemon is not None
     f.daemon.signal(signal.SIGKILL)
     t_kill = time.monotonic()
@@ -299,12 +296,11 @@ def test_sigkill_stopping_distance(
 
 @pytest.mark.parametrize("sticks", ["rest", "centred"])
 def test_sigterm_commands_a_stick_free_hold(
-    autopilot: str, sticks: str, booted: Booted, record: Record, request: pytest.FixtureRequest
+    autopilot: str, sticks: str, booted: Booted, record: Record
 ) -> None:
     """SIGTERM: exit 0, the on-stop hold commanded, the vehicle stops and keeps its height."""
     if autopilot == "px4" and sticks == "centred":
         pytest.skip("PX4 hold (AUTO.LOITER) is stick-free; one stick case suffices")
-    xfail_if(request, autopilot == "ardupilot" and sticks == "rest", ISSUE9_HOLD)
     f = booted(autopilot)
     before = _cruise_then(f, autopilot, 1.5)
     f.ground.set_sticks(STICKS_AT_REST if sticks == "rest" else STICKS_CENTRED)
@@ -330,11 +326,8 @@ def test_sigterm_commands_a_stick_free_hold(
 # ----------------------------------------------------------------------------------- keep-in
 
 
-def test_geofence_is_a_keep_in_limit(
-    booted: Booted, record: Record, request: pytest.FixtureRequest
-) -> None:
+def test_geofence_is_a_keep_in_limit(booted: Booted, record: Record) -> None:
     """A goal beyond the fence: nominal flight stops inside it, never crosses it."""
-    xfail_if(request, True, ISSUE9_KEEPIN)
     f = booted("ardupilot")
     fence = {"type": "box", "min_ned_m": [-10.0, -10.0, -10.0], "max_ned_m": [8.0, 10.0, 0.5]}
     h.engage(f, cruise(f, (12.0, 0.0, -3.0), geofence=fence))
@@ -345,11 +338,8 @@ def test_geofence_is_a_keep_in_limit(
     assert north <= 8.0, f"crossed the fence: {north:.2f} m north of home (fence at 8 m)"
 
 
-def test_min_height_is_a_keep_in_limit(
-    booted: Booted, record: Record, request: pytest.FixtureRequest
-) -> None:
+def test_min_height_is_a_keep_in_limit(booted: Booted, record: Record) -> None:
     """An obstacle descends onto the held goal: the vehicle yields, never below 1.0 m (default)."""
-    xfail_if(request, True, ISSUE9_KEEPIN)
     f = booted("ardupilot")
     goal = (6.0, 0.0, -1.5)
     zport = h.free_port()
