@@ -300,6 +300,24 @@ class Machine:
     def _goto(mem: Memory, state: State, now_s: float, **changes: object) -> Memory:
         return replace(mem, state=state, since_s=now_s, **changes)  # type: ignore[arg-type]
 
+    @classmethod
+    def _hand_over(
+        cls, mem: Memory, obs: Observation, state: State, action: SafeAction | None, **more: object
+    ) -> Memory:
+        """Enter ``state``, whose mode command (``action``) is judged against the mode now."""
+        return cls._goto(
+            mem,
+            state,
+            obs.now_s,
+            action=action,
+            attempts=0,
+            last_command_s=-math.inf,
+            cmd_from_mode=obs.mode,
+            cmd_sent_s=-math.inf,
+            cmd_confirmed=False,
+            **more,
+        )
+
     def _retry_due(self, mem: Memory, now_s: float) -> bool:
         return now_s - mem.last_command_s >= self.params.retry_s
 
@@ -331,18 +349,7 @@ class Machine:
     def _failsafe(
         self, mem: Memory, obs: Observation, action: SafeAction | None, reason: str
     ) -> tuple[Decision, Memory]:
-        mem = self._goto(
-            mem,
-            State.FAILSAFE,
-            obs.now_s,
-            action=action,
-            reason=reason,
-            attempts=0,
-            last_command_s=-math.inf,
-            cmd_from_mode=obs.mode,
-            cmd_sent_s=-math.inf,
-            cmd_confirmed=False,
-        )
+        mem = self._hand_over(mem, obs, State.FAILSAFE, action, reason=reason)
         note = f"failsafe: {reason} -> " + (f"commanding {action}" if action else "no action")
         decision, mem = self._in_failsafe(mem, obs)
         return replace(decision, notes=(note, *decision.notes)), mem
@@ -613,17 +620,7 @@ class Machine:
                     ),
                     mem,
                 )
-            mem = self._goto(
-                mem,
-                State.ARRIVED,
-                obs.now_s,
-                action=end,
-                attempts=0,
-                last_command_s=-math.inf,
-                cmd_from_mode=obs.mode,
-                cmd_sent_s=-math.inf,
-                cmd_confirmed=False,
-            )
+            mem = self._hand_over(mem, obs, State.ARRIVED, end)
             decision, mem = self._arrived(mem, obs)
             return replace(decision, notes=(f"arrived at the last goal -> commanding {end}",)), mem
         return Decision(mem.state, Setpoint.CONTROL), mem
