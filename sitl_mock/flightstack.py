@@ -47,8 +47,7 @@ Simplifications (documented, not hidden): the lean-angle modes (ALT_HOLD, ALTCTL
 MANUAL) coast with a little drag when the sticks are centred; RTL climbs to RTL_RETURN_ALT /
 RTL_ALT, flies home straight and lands (no cone, no loiter at home); PX4's failsafe does not
 return to OFFBOARD by itself when the stream comes back; acceleration fields are ignored (an
-acceleration-only target counts as empty); BRAKE stops with the airframe model's acceleration
-limit (the firmware asks for 7.5 m/s^2); ArduCopter's radio failsafe is not modelled.
+acceleration-only target counts as empty); ArduCopter's radio failsafe is not modelled.
 """
 
 from __future__ import annotations
@@ -124,6 +123,13 @@ SEVERITY_INFO = 6
 
 
 StickModel = Literal["position", "altitude", "thrust"]
+
+
+# ArduCopter/config.h: BRAKE's acceleration limit (its stop is shaped with PSC_JERK_XY / this).
+BRAKE_MODE_DECEL_RATE_M_S2 = 7.5
+# PSC_JERK_XY 5 / WPNAV_ACCEL 2.5: the shaping time constant of GUIDED, which the airframe's
+# 0.5 s velocity response (fitted to ArduCopter SITL's GUIDED steps) already stands for.
+GUIDED_SHAPING_TAU_S = 0.5
 
 
 class Behaviour(Enum):
@@ -284,6 +290,7 @@ class FlightStack:
         self._stream_start_s: float | None = None
         self._last_sp_s: float | None = None
         self._hold_pos: FloatArray | None = None
+        self._brake_from: tuple[float, FloatArray] | None = None  # (time, velocity N, E)
         self._rtl_cruise_z_m: float | None = None
         self._yaw_hold_rad = home_yaw_rad
         self._takeoff_alt_ned_m = 0.0
@@ -429,6 +436,7 @@ class FlightStack:
         previous = self.mode
         self.mode = mode
         self._hold_pos = None
+        self._brake_from = None
         self._rtl_cruise_z_m = None
         self._alt_hold_z_m = None
         self._yaw_hold_rad = truth.yaw_rad
@@ -609,7 +617,7 @@ class FlightStack:
             return self._rtl_demand(now_s, truth)
         if behaviour is Behaviour.PILOT:
             return self._pilot_demand(now_s, truth)
-        return self._hold_demand(truth)
+        return self._hold_demand(now_s, truth)
 
     def _check_failsafes(self, now_s: float, truth: BodyState) -> None:
         """Personality hook: setpoint-loss and similar failsafes."""
@@ -642,7 +650,7 @@ class FlightStack:
         vel_xy = clip_norm(vel[:2], speed_m_s)
         return vec3(vel_xy[0], vel_xy[1], float(np.clip(vel[2], -speed_z_m_s, speed_z_m_s)))
 
-    def _hold_demand(self, truth: BodyState) -> Demand:
+    def _hold_demand(self, now_s: float, truth: BodyState) -> Demand:
         """Brake to a stop, then hold that point and the heading."""
         if self._hold_pos is None:
             if float(np.linalg.norm(truth.vel_ned_m_s)) > 0.3 and not truth.on_ground:
@@ -703,7 +711,7 @@ class FlightStack:
     def _external_demand(self, now_s: float, truth: BodyState) -> Demand:
         target = self._target
         if target is None:
-            return self._hold_demand(truth)
+            return self._hold_demand(now_s, truth)
         vel = np.zeros(3)
         if target.vel_ned_m_s is not None:
             vel = target.vel_ned_m_s.copy()
@@ -1190,6 +1198,33 @@ class ArduCopterStack(FlightStack):
 
     def _hold_mode(self) -> ModeSpec:
         return self._modes["LOITER"]
+
+    def _hold_demand(self, now_s: float, truth: BodyState) -> Demand:
+        """BRAKE: the velocity target decays to zero as ArduCopter shapes it; others: hold.
+
+        ``ModeBrake::run`` (ArduCopter/mode_brake.cpp) calls
+        ``AC_PosControl::input_vel_accel_NE_cm`` with a zero velocity, which shapes the target
+        with ``shape_vel_accel_xy`` (AP_Math/control.cpp): a sqrt controller of gain
+        KPa = jerk / accel = ``PSC_JERK_XY`` / ``BRAKE_MODE_DECEL_RATE`` (5 / 7.5 m/s^2 = 0.67 /s),
+        linear below jerk / KPa^2 (11 m/s). So BRAKE's *high* acceleration limit makes its stop
+        slow: the target decays as exp(-KPa t) and the vehicle goes about 1.5 s of its speed
+        (measured on ArduCopter 4.7 SITL: 1.9 m/s halving each second). The airframe's 0.5 s
+        response already stands for GUIDED's shaping (5 / ``WPNAV_ACCEL`` 2.5 = 2 /s), so the
+        demand decays with the difference of the two time constants. Climb rate zero
+        (``set_pos_target_U_from_climb_rate_cm(0)``), yaw rate zero.
+        """
+        if self.mode.name != "BRAKE" or truth.on_ground or self._hold_pos is not None:
+            return super()._hold_demand(now_s, truth)
+        if self._brake_from is None:
+            self._brake_from = (now_s, truth.vel_ned_m_s[:2].copy())
+        t0, v0 = self._brake_from
+        shaping_tau_s = BRAKE_MODE_DECEL_RATE_M_S2 / self.params.get("PSC_JERK_XY")
+        tau_s = max(shaping_tau_s - GUIDED_SHAPING_TAU_S, 0.05)
+        vel_xy = v0 * math.exp(-(now_s - t0) / tau_s)
+        if float(np.linalg.norm(vel_xy)) < 0.05 and float(np.linalg.norm(truth.vel_ned_m_s)) < 0.1:
+            self._hold_pos = truth.pos_ned_m.copy()
+            return super()._hold_demand(now_s, truth)
+        return Demand(vec3(vel_xy[0], vel_xy[1], 0.0), 0.0, True)
 
     def _setpoint(self, sp: SetpointMsg, now_s: float, truth: BodyState) -> bool:
         if not self.in_external_mode:

@@ -77,6 +77,8 @@ ARDUPILOT_PARAMS: tuple[tuple[str, ParamType, float], ...] = (
     # AC_PosControl position gains (GUIDED position targets, BRAKE, LOITER hold).
     ("PSC_POSXY_P", ParamType.REAL32, 1.0),
     ("PSC_POSZ_P", ParamType.REAL32, 1.0),
+    # Horizontal jerk of the kinematic shaping (AC_PosControl _JERK_XY): BRAKE's stop.
+    ("PSC_JERK_XY", ParamType.REAL32, 5.0),
     # Pilot sticks (Copter::get_pilot_desired_climb_rate, AC_Loiter).
     ("PILOT_SPEED_UP", ParamType.INT16, 250.0),
     ("PILOT_SPEED_DN", ParamType.INT16, 0.0),

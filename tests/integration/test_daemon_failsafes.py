@@ -51,6 +51,23 @@ class Blind:
         return ControlOutput(VelocityCommand(vel, 0.0), diag), None
 
 
+class Runaway(Blind):
+    """One fixed velocity (NED, m/s), whatever the goal, obstacles and keep-in limits say.
+
+    The default law flies inside the fence and above the floor (and goals outside them are
+    refused at load), so a failsafe that guards them needs a law that is broken like this.
+    """
+
+    name = "runaway"
+
+    def __init__(self, _inner: Any, vel_ned_m_s: tuple[float, float, float]) -> None:
+        self.vel = np.asarray(vel_ned_m_s, dtype=float)
+
+    def step(self, memory: Any, state: Any, obstacles: Any, goal: Any, dt_s: float) -> Any:
+        diag = Diagnostics(v1=math.nan, h=np.zeros(0), phase="runaway")
+        return ControlOutput(VelocityCommand(self.vel.copy(), 0.0), diag), None
+
+
 def scenario(tmp: Path, start: list[float], goal: list[float], obstacles: list[Any]) -> Path:
     path = tmp / "scenario.yaml"
     data = {
@@ -110,7 +127,7 @@ async def test_heartbeat_loss_alone_triggers_the_hold_which_crosses_the_live_lin
         assert 0.5 - 0.05 <= took <= 1.5 + 0.2 and "heartbeat lost" in daemon.memory.reason
         # Pose and commands still flow: the hold reaches the vehicle with its heartbeat silent.
         await until(lambda: vehicle.mode_name() == HOLD[autopilot], 3.0, "hold mode")
-        await until(lambda: np.linalg.norm(vehicle.truth().vel_ned_m_s) < 0.05, 5.0, "stopped")
+        await until(lambda: np.linalg.norm(vehicle.truth().vel_ned_m_s) < 0.05, 8.0, "stopped")
         assert vehicle.counters().get("heartbeats_suppressed", 0) >= 1
         count = setpoints_received(vehicle)
         await stays(lambda: daemon.memory.state == State.FAILSAFE, 3.0, "stays in failsafe")
@@ -118,14 +135,16 @@ async def test_heartbeat_loss_alone_triggers_the_hold_which_crosses_the_live_lin
         assert vehicle.mode_name() == HOLD[autopilot]
 
 
-async def test_leaving_the_geofence_returns_the_vehicle_home() -> None:
-    fence = {"type": "box", "min_ned_m": [-5.0, -5.0, -5.0], "max_ned_m": [0.3, 5.0, 0.5]}
-    async with flight("px4", mission={"geofence": fence}) as (vehicle, daemon):
+async def test_leaving_the_geofence_returns_the_vehicle_home(tmp_path: Path) -> None:
+    scen = scenario(tmp_path, [0.0, 0.0, -2.0], [2.0, 0.0, -2.0], [])
+    fence = {"type": "box", "min_ned_m": [-5.0, -5.0, -5.0], "max_ned_m": [3.0, 5.0, 0.5]}
+    law = lambda inner: Runaway(inner, (1.0, 0.0, 0.0))  # noqa: E731
+    async with flight("px4", scen, mission={"geofence": fence}, law=law) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.FAILSAFE, 40.0, "failsafe")
         assert daemon.memory.reason == "geofence left"
         at_breach = vehicle.truth().pos_ned_m.copy()
-        assert at_breach[0] > 0.3  # it did leave (ground truth), by little
-        assert at_breach[0] < 0.3 + 0.4
+        assert at_breach[0] > 3.0  # it did leave (ground truth), by little
+        assert at_breach[0] < 3.0 + 0.4
         await until(lambda: vehicle.mode_name() == RTL["px4"], 3.0, "RTL")
         report = vehicle.report()
     assert report["modes"][-1]["mode"] == "AUTO.RTL"
@@ -152,14 +171,15 @@ async def test_entering_a_safety_zone_holds_the_vehicle_at_once(
 async def test_sinking_below_the_minimum_height_holds_the_vehicle_above_the_ground(
     autopilot: str, tmp_path: Path
 ) -> None:
-    scen = scenario(tmp_path, [0.0, 0.0, -2.5], [4.0, 0.0, -0.2], [])
+    scen = scenario(tmp_path, [0.0, 0.0, -2.5], [8.0, 0.0, -2.5], [])
     mission = {"vehicle": {"min_height_m": 1.5}, "failsafe": {"min_height_margin_m": 0.5}}
-    async with flight(autopilot, scen, mission=mission, law=Blind) as (vehicle, daemon):
+    law = lambda inner: Runaway(inner, (0.87, 0.0, 0.5))  # noqa: E731  (1 m/s, 30 deg down)
+    async with flight(autopilot, scen, mission=mission, law=law) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.FAILSAFE, 40.0, "failsafe")
         failsafe_at_s = vehicle.call(lambda v: v.now_s)
         assert "below the minimum 1.5 m" in daemon.memory.reason
         await until(lambda: vehicle.mode_name() == HOLD[autopilot], 2.0, "hold mode")
-        await until(lambda: np.linalg.norm(vehicle.truth().vel_ned_m_s) < 0.05, 6.0, "stopped")
+        await until(lambda: np.linalg.norm(vehicle.truth().vel_ned_m_s) < 0.05, 8.0, "stopped")
         await asyncio.sleep(1.0)
         truth = vehicle.truth()
         report = vehicle.report()

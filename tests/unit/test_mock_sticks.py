@@ -127,10 +127,24 @@ def test_ardu_brake_ignores_the_idle_throttle_stops_and_holds_height() -> None:
     sim = ardu_airborne(3.0)
     sim.run(3.0, vel_sp(2.0))
     assert sim.mode("BRAKE") is Result.ACCEPTED
-    sim.run(4.0)
+    sim.run(7.0)
     assert sim.speed_m_s < 0.05
     assert sim.height_m == pytest.approx(3.0, abs=0.1)
     assert sim.stack.mode.name == "BRAKE"
+
+
+def test_ardu_brake_stops_as_slowly_as_its_shaping_about_1_5_s_of_the_speed() -> None:
+    # PSC_JERK_XY 5 / BRAKE_MODE_DECEL_RATE 7.5: the target decays with 1.5 s. ArduCopter 4.7
+    # SITL, from 1.9 m/s: about 1.1 m/s after 1 s, halving each second, 2.7-3 m to rest.
+    sim = ardu_airborne(3.0)
+    sim.run(3.0, vel_sp(2.0))
+    v0, at = sim.speed_m_s, sim.truth.pos_ned_m.copy()
+    assert sim.mode("BRAKE") is Result.ACCEPTED
+    sim.run(1.0)
+    assert 0.45 * v0 < sim.speed_m_s < 0.75 * v0
+    sim.run(9.0)
+    travelled = float(np.linalg.norm(sim.truth.pos_ned_m[:2] - at[:2]))
+    assert 1.3 * v0 < travelled < 1.7 * v0, travelled
 
 
 def test_ardu_stabilize_with_the_throttle_down_falls() -> None:
