@@ -14,6 +14,7 @@ each PARAM_VALUE to `answer`); `setpoint_loss_problem` is the rule.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -38,6 +39,15 @@ _PX4_STICK_ACTIONS = (0, 1, 2)
 _PX4_MOTORS_OFF = (6, 7)
 
 
+def _within(value_s: float, limit_s: float) -> bool:
+    """``value_s <= limit_s``, the limit as the float32 a PARAM_VALUE carries.
+
+    0.3 arrives as 0.30000001: a parameter set to the limit must pass. NaN is never within.
+    """
+    as_f32: float = struct.unpack("<f", struct.pack("<f", limit_s))[0]
+    return value_s <= as_f32
+
+
 def setpoint_loss_problem(
     autopilot: str, values: Mapping[str, float], max_loss_s: float
 ) -> str | None:
@@ -51,14 +61,14 @@ def setpoint_loss_problem(
     limit = f"failsafe.max_setpoint_loss_s = {max_loss_s:g} s"
     if autopilot == "ardupilot":
         timeout_s = values["GUID_TIMEOUT"]
-        if not timeout_s <= max_loss_s:
+        if not _within(timeout_s, max_loss_s):
             return (
                 f"GUID_TIMEOUT is {timeout_s:g} s: if the daemon dies, ArduCopter flies the last "
                 f"velocity that long; the mission allows {limit} (set GUID_TIMEOUT to at most that)"
             )
         return None
     loss_s = values["COM_OF_LOSS_T"]
-    if not loss_s <= max_loss_s:
+    if not _within(loss_s, max_loss_s):
         return (
             f"COM_OF_LOSS_T is {loss_s:g} s: if the daemon dies, PX4 holds the last setpoint "
             f"that long; the mission allows {limit} (set COM_OF_LOSS_T to at most that)"

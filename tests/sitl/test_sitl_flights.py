@@ -335,14 +335,34 @@ def test_sigterm_commands_a_stick_free_hold(
 
 
 def test_geofence_is_a_keep_in_limit(booted: Booted, record: Record) -> None:
-    """A goal beyond the fence: nominal flight stops inside it, never crosses it."""
+    """Holding a goal 1 m inside the fence, an obstacle comes at it from behind: the vehicle
+    gives way but never crosses the fence. (A goal beyond the fence is refused at load.)"""
     f = booted("ardupilot")
     fence = {"type": "box", "min_ned_m": [-10.0, -10.0, -10.0], "max_ned_m": [8.0, 10.0, 0.5]}
-    h.engage(f, cruise(f, (12.0, 0.0, -3.0), geofence=fence))
-    t0 = time.monotonic()
-    time.sleep(20.0)
-    north = max(s.pos[0] for s in f.ground.rec.between(t0))
-    record(f, max_north_m=north, fence_north_m=8.0, modes=f.ground.rec.modes_after(t0))
+    goal = (7.0, 0.0, -3.0)
+    zport = h.free_port()
+    # From behind the start, 0.3 m off the path, north at 0.8 m/s: through the held goal and
+    # on through the fence, so the barrier pushes the vehicle mostly toward the fence.
+    pusher = h.linear("pusher", 0.8, (-2.5, 0.3, -3.0), (0.8, 0.0, 0.0))
+    mission = cruise(f, goal, zenoh_port=zport, geofence=fence)
+    f.tracks = h.TrackPublisher(mission["zenoh"]["listen_endpoints"][0], [pusher])
+    t0 = h.engage(f, mission, start_motion=False)
+    tracks = f.tracks
+    try:
+        h.wait_for(lambda: h.distance_to(f.ground.last(), goal) < 0.3, 60.0, "arrival")
+        time.sleep(1.0)
+        tracks.go()
+        time.sleep(16.0)  # 9.5 m to the goal at 0.8 m/s, then on past the fence
+    finally:
+        north = max(s.pos[0] for s in f.ground.rec.between(t0))
+        clearance = tracks.clearance(f.ground.rec.between(t0), 0.25)
+        record(
+            f,
+            max_north_m=north,
+            fence_north_m=8.0,
+            min_clearance_m=clearance,
+            modes=f.ground.rec.modes_after(t0),
+        )
     assert north <= 8.0, f"crossed the fence: {north:.2f} m north of home (fence at 8 m)"
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 import pytest
 
 from companion.daemon.preflight import PreflightCheck, setpoint_loss_problem
@@ -65,3 +67,18 @@ def test_a_non_finite_answer_fails() -> None:
     check = PreflightCheck("ardupilot", 1.0, started_s=0.0)
     check.answer("GUID_TIMEOUT", float("nan"))
     assert check.done and "not a number" in check.error
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "name"), [("ardupilot", "GUID_TIMEOUT"), ("px4", "COM_OF_LOSS_T")]
+)
+def test_a_timeout_set_to_the_limit_passes_as_the_float32_it_arrives_as(
+    autopilot: str, name: str
+) -> None:
+    # PARAM_VALUE carries a float32: 0.3 arrives as 0.30000001192 (ArduCopter SITL did so).
+    wire = struct.unpack("<f", struct.pack("<f", 0.3))[0]
+    assert wire > 0.3
+    values = {name: wire, "COM_OBL_RC_ACT": 5.0}
+    assert setpoint_loss_problem(autopilot, values, 0.3) is None
+    above = struct.unpack("<f", struct.pack("<f", 0.31))[0]
+    assert setpoint_loss_problem(autopilot, values | {name: above}, 0.3) is not None
