@@ -192,7 +192,12 @@ async def test_sinking_below_the_minimum_height_holds_the_vehicle_above_the_grou
 # -- pilot authority ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+@pytest.mark.parametrize(
+    "autopilot",
+    # PX4 repeats the same rule with its own mode numbers (the pure machine's property test
+    # covers every state): opt-in.
+    ["ardupilot", pytest.param("px4", marks=pytest.mark.slow)],
+)
 async def test_a_pilot_who_takes_over_after_a_failsafe_keeps_the_vehicle(autopilot: str) -> None:
     async with flight(autopilot) as (vehicle, daemon):
         await moving(vehicle, daemon)
