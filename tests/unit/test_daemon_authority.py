@@ -295,7 +295,7 @@ steps = st.builds(
 )
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)  # deterministic: same cases every run
 @given(
     engagement=st.sampled_from(("auto", "wait")),
     end_action=st.sampled_from(("hold", "land", "rtl")),
