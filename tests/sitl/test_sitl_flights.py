@@ -25,6 +25,10 @@ ISSUE9_FAILSTOP = (
     "setpoint-loss limit of 1 s (the autopilot flies the last setpoint that long)"
 )
 
+ISSUE9_FAILSTOP_PX4 = (
+    "issue 9 / 17: with COM_OF_LOSS_T 0.3 s PX4 SIH takes Hold in 0.9 s but does not settle "
+    "below 0.1 m/s within 10 s (its Hold flies back toward the hold point, slowly on SIH)"
+)
 ISSUE9_BRAKE_STOP = (
     "issue 9 (trade-off): ArduCopter's BRAKE ignores the sticks but stops with a 1.5 s time "
     "constant (PSC_JERK_XY / 7.5 m/s^2): after the 1 s source timeout at 1.9 m/s it went 4.9 m, "
@@ -271,7 +275,8 @@ def test_sigkill_stopping_distance(
     default, ``COM_OBL_RC_ACT`` 5), the daemon's default ``max_setpoint_loss_s``. ``0.3s``: the
     tight set-up (both timeouts 0.3 s, ``max_setpoint_loss_s: 0.3``).
     """
-    xfail_if(request, limit == "1s" or autopilot == "px4", ISSUE9_FAILSTOP)
+    xfail_if(request, limit == "1s", ISSUE9_FAILSTOP)
+    xfail_if(request, autopilot == "px4" and limit == "0.3s", ISSUE9_FAILSTOP_PX4)
     tight = limit == "0.3s"
     f = booted(autopilot)
     if tight:
