@@ -18,7 +18,12 @@ obstacle-rich flight the bench reads, per tick, from the daemon's flight log:
 * ``old pose``: ticks that used a pose at least half a period old, i.e. that ran just before
   their pose arrived and used the one a period older (these make the p99).
 
-Each rate runs with every combination of ``--phase-lock``, ``--early-wake`` and ``--backends``
+* ``mock pose->sp``: measured at the mock, independent of the daemon's own stamps: the mock's
+  send of LOCAL_POSITION_NED -> its receipt of the next setpoint (both loopback hops, both
+  parsers, and for MAVSDK its own thread hand-over, which the daemon's stamps cannot see).
+
+Each rate runs with every combination of ``--phase-lock``, ``--early-wake``, ``--backends`` and
+``--vehicles`` (``connection.backend``: pymavlink and/or mavsdk, side by side in one run)
 asked for. Per backend (``controller.backend`` of the mission) the bench also reads:
 
 * ``RSS``: the daemon's resident memory (``VmRSS`` of /proc/PID/status) at the end of the window,
@@ -34,7 +39,8 @@ really arrives at the rate the daemon requests (at 100 Hz physics a 200 Hz reque
 period): pose-in->out uses the older of the two, so it cannot go below the split.
 
 Usage: .venv/bin/python bench/bench_latency.py [--rates 50,200] [--phase-lock off,on]
-       [--early-wake off,on] [--backends python,compiled-cold,compiled] [--window 8] [--json]
+       [--early-wake off,on] [--backends python,compiled-cold,compiled]
+       [--vehicles pymavlink,mavsdk] [--window 8] [--json]
 """
 
 from __future__ import annotations
@@ -120,6 +126,7 @@ def run(
     phase_lock: bool,
     early_wake: bool,
     backend: str = "python",
+    link: str = "pymavlink",
 ) -> dict[str, Any]:
     scen = scenario(tmp)
     cfg = MockConfig(
@@ -128,10 +135,11 @@ def run(
     )  # fmt: skip
     vehicle = ThreadedMockVehicle(cfg.with_scenario(load_scenario(scen)))
     vehicle.start()
-    tag = f"{int(rate_hz)}_{int(phase_lock)}{int(early_wake)}_{backend}"
+    probe = _RoundTrip(vehicle)
+    tag = f"{int(rate_hz)}_{int(phase_lock)}{int(early_wake)}_{backend}_{link}"
     log = tmp / f"log_{tag}.csv"
     mission = {
-        "connection": {"url": f"udpout:127.0.0.1:{vehicle.udp_port}"},
+        "connection": {"url": f"udpout:127.0.0.1:{vehicle.udp_port}", "backend": link},
         "scenario": str(scen), "engagement": "auto", "takeoff_height_m": 3.0,
         "control": {"rate_hz": rate_hz, "pose_rate_hz": rate_hz, "phase_lock": phase_lock,
                     "early_wake": early_wake},
@@ -159,7 +167,9 @@ def run(
             lambda v: v.mode_name == "OFFBOARD" and abs(v.truth().vel_ned_m_s[0]) > 0.5, 30.0
         )
         c0, w0 = cpu_s(proc.pid), time.monotonic()
+        probe.start()
         time.sleep(window_s)  # the measurement window itself
+        round_trips = probe.stop()
         c1, w1 = cpu_s(proc.pid), time.monotonic()
         rss_kb, hwm_kb = status_kb(proc.pid, "VmRSS"), status_kb(proc.pid, "VmHWM")
         split_ms = vehicle.call(lambda v: _attitude_split_s(v.streams, rate_hz)) * 1e3
@@ -183,6 +193,7 @@ def run(
         "phase_lock": phase_lock,
         "early_wake": early_wake,
         "backend": backend,
+        "vehicle": link,
         "start_s": start_s,
         "rss_mb": rss_kb / 1024.0,
         "peak_rss_mb": hwm_kb / 1024.0,
@@ -197,7 +208,46 @@ def run(
         "old_pose_ticks": sum(a >= half_period_ms for a in age),
         "cpu_pct": 100.0 * (c1 - c0) / (w1 - w0),
         "att_split_ms": split_ms,
+        "mock_round_trip_ms": (
+            (statistics.median(round_trips), pct(round_trips, 0.99)) if round_trips else (0, 0)
+        ),
     }
+
+
+class _RoundTrip:
+    """At the mock: LOCAL_POSITION_NED sent -> the next setpoint received (wall clock, ms).
+
+    A bench probe on the mock's internals (its stream sender and its flight stack's setpoint
+    entry, both on the mock's thread), so it sees every backend the same way.
+    """
+
+    def __init__(self, vehicle: ThreadedMockVehicle) -> None:
+        self._mock = vehicle.vehicle
+        self._pose_out_s: float | None = None
+        self._on = False
+        self.samples: list[float] = []
+        send, setpoint = self._mock._send_stream, self._mock.stack.setpoint
+
+        def send_stream(msg_id: int) -> None:
+            send(msg_id)
+            if msg_id == streams.LOCAL_POSITION_NED:
+                self._pose_out_s = time.perf_counter()
+
+        def on_setpoint(*args: Any) -> bool:
+            pose, self._pose_out_s = self._pose_out_s, None
+            if self._on and pose is not None:  # the first setpoint after a pose
+                self.samples.append(1e3 * (time.perf_counter() - pose))
+            return setpoint(*args)
+
+        self._mock._send_stream = send_stream  # type: ignore[method-assign]
+        self._mock.stack.setpoint = on_setpoint  # type: ignore[method-assign]
+
+    def start(self) -> None:
+        self._on = True
+
+    def stop(self) -> list[float]:
+        self._on = False
+        return list(self.samples)
 
 
 def _attitude_split_s(sched: streams.StreamScheduler, rate_hz: float) -> float:
@@ -221,6 +271,10 @@ def main() -> int:
         "--backends", default="python", help="controller.backend of each run: python, compiled "
         "(kernel cache filled first) and/or compiled-cold (empty cache: compiles at start)",
     )  # fmt: skip
+    ap.add_argument(
+        "--vehicles", default="pymavlink", help="connection.backend of each run: pymavlink "
+        "and/or mavsdk",
+    )  # fmt: skip
     ap.add_argument("--window", type=float, default=8.0, help="seconds of steady flight measured")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -233,21 +287,27 @@ def main() -> int:
         backends = args.backends.split(",")
         if bad := [b for b in backends if b not in ("python", "compiled", "compiled-cold")]:
             ap.error(f"--backends takes python, compiled, compiled-cold, not {bad[0]!r}")
+        links = args.vehicles.split(",")
+        if bad := [v for v in links if v not in ("pymavlink", "mavsdk")]:
+            ap.error(f"--vehicles takes pymavlink, mavsdk, not {bad[0]!r}")
         for rate in (float(r) for r in args.rates.split(",")):
             for lock in locks:
                 for wake in wakes:
                     for backend in backends:
-                        results.append(
-                            run(rate, args.window, Path(d), lock == "on", wake == "on", backend)
-                        )
+                        for link in links:
+                            results.append(
+                                run(rate, args.window, Path(d), lock == "on", wake == "on",
+                                    backend, link)
+                            )  # fmt: skip
     if args.json:
         print(json.dumps(results))
         return 0
     print(f"daemon vs sitl_mock on loopback, {OBSTACLES} obstacles, default law (median / p99, ms)")
-    print(f"{'rate':>6} {'lock':>4} {'early':>5} {'backend':>13} {'ticks':>6} {'overruns':>8} "
+    print(f"{'rate':>6} {'lock':>4} {'early':>5} {'backend':>13} {'vehicle':>9} {'ticks':>6} "
+          f"{'overruns':>8} "
           f"{'compute':>15} {'deadline->out':>15} {'pose-in->out':>15} "
           f"{'early % / med / max':>21} {'old pose':>8} {'CPU %core':>10} {'att split':>9} "
-          f"{'start s':>7} {'RSS MB':>7} {'peak MB':>7}")  # fmt: skip
+          f"{'start s':>7} {'RSS MB':>7} {'peak MB':>7} {'mock pose->sp':>15}")  # fmt: skip
     for r in results:
         cells = [f"{a:6.3f} / {b:6.3f}" for a, b in
                  (r["compute_ms"], r["deadline_to_out_ms"], r["pose_in_to_out_ms"])]  # fmt: skip
@@ -256,9 +316,10 @@ def main() -> int:
         lead = f"{r['early_pct']:5.1f} / {r['early_ms'][0]:5.2f} / {r['early_ms'][1]:5.2f}"
         tail = f"{r['old_pose_ticks']:8d} {r['cpu_pct']:10.1f} {r['att_split_ms']:9.2f}"
         mem = f"{r['start_s']:7.2f} {r['rss_mb']:7.1f} {r['peak_rss_mb']:7.1f}"
-        print(f"{r['rate_hz']:6.0f} {lock:>4} {wake:>5} {r['backend']:>13} {r['ticks']:6d} "
-              f"{r['overruns']:8d} {cells[0]:>15} {cells[1]:>15} {cells[2]:>15} {lead:>21} "
-              f"{tail} {mem}")  # fmt: skip
+        rt = "{:6.3f} / {:6.3f}".format(*r["mock_round_trip_ms"])
+        print(f"{r['rate_hz']:6.0f} {lock:>4} {wake:>5} {r['backend']:>13} {r['vehicle']:>9} "
+              f"{r['ticks']:6d} {r['overruns']:8d} {cells[0]:>15} {cells[1]:>15} {cells[2]:>15} "
+              f"{lead:>21} {tail} {mem} {rt:>15}")  # fmt: skip
     return 0
 
 

@@ -252,6 +252,30 @@ def mavlink_vehicle(
     )
 
 
+def mission_vehicle(mission: Mission, clock: Callable[[], float] = time.monotonic) -> VehicleLink:
+    """The `VehicleLink` of ``connection.backend``: pymavlink, or MAVSDK (embedded).
+
+    Raises:
+        ConfigError: the signing key cannot be used (pymavlink).
+    """
+    cfg = mission.config
+    if cfg.connection.backend == "pymavlink":
+        return mavlink_vehicle(mission, clock)
+    from companion.mavsdk_backend.vehicle import MavsdkVehicle
+
+    c = cfg.connection
+    return MavsdkVehicle(
+        c.link_url(),
+        expected=None if cfg.autopilot == "auto" else cfg.autopilot,
+        system_id=c.system_id,
+        pose_rate_hz=cfg.control.pose_rate_hz,
+        vehicle_system_id=c.vehicle_system_id,
+        # The loop's overrun streak, in time: a stalled loop stops MAVSDK's re-send that soon.
+        silence_after_s=cfg.failsafe.overrun_streak / cfg.control.rate_hz,
+        clock=clock,
+    )
+
+
 def _control_loop(mission: Mission, clock: Callable[[], float]) -> FixedRateLoop:
     """The fixed-rate loop of ``control:`` (phase lock and early wake as configured)."""
     c = mission.config.control
@@ -278,7 +302,7 @@ class Daemon:
         law: The control law (built from the mission's ``controller`` section if omitted).
         obstacles: The obstacle source (if omitted: the mission's ``obstacles_from``; a track
             layer is opened by `run`).
-        vehicle: The vehicle link (pymavlink on the mission's URL if omitted).
+        vehicle: The vehicle link (``connection.backend`` on the mission's URL if omitted).
         clock: Monotonic clock.
         on_status: Called at about 10 Hz from the tick with a `DaemonStatus` (must not block).
         notifier: The systemd notify socket (`run_daemon` passes the environment's; default:
@@ -323,7 +347,7 @@ class Daemon:
         self._next_track_log_s = -math.inf
         self._silent: tuple[str, ...] = ()
         self._geo_origin_set = cfg.tracks.geo_origin is not None
-        self.vehicle: VehicleLink = vehicle or mavlink_vehicle(mission, clock)
+        self.vehicle: VehicleLink = vehicle or mission_vehicle(mission, clock)
         self._on_status = on_status
         self.loop = _control_loop(mission, clock)
         # What the last tick used: a pose is fresh for the next one once both parts are newer
@@ -552,6 +576,8 @@ class Daemon:
             if handed is not None:
                 sent_s = handed
                 self.report.setpoints_sent += 1
+        else:
+            v.stop_setpoints()
 
         for action in decision.actions:
             v.execute(action)
@@ -1195,6 +1221,7 @@ __all__ = [
     "DaemonReport",
     "DaemonStatus",
     "mavlink_vehicle",
+    "mission_vehicle",
     "mission_vehicle_radius",
     "run_daemon",
 ]

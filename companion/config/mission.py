@@ -37,6 +37,7 @@ from companion.mavlink.url import LinkUrl, parse_url
 
 SafeAction = Literal["hold", "land", "rtl"]
 ObstaclesFrom = Literal["scripted", "tracks", "both"]
+Backend = Literal["pymavlink", "mavsdk"]
 PositiveFloat = Annotated[float, Field(gt=0)]
 Vec3 = tuple[float, float, float]
 
@@ -61,6 +62,13 @@ class ConnectionConfig(Strict):
     """The MAVLink link."""
 
     url: str = Field(default="udpin:127.0.0.1:14540", description="udpin/udpout/tcp/serial URL")
+    backend: Backend = Field(
+        default="pymavlink",
+        description=(
+            "the vehicle backend: pymavlink (default) or mavsdk (PX4 only, MAVSDK embedded in "
+            "the daemon)"
+        ),
+    )
     system_id: int | None = Field(
         default=None, ge=1, le=255, description="our system id; null adopts the vehicle's"
     )
@@ -85,6 +93,16 @@ class ConnectionConfig(Strict):
     def _backoff_ordered(self) -> ConnectionConfig:
         if self.reconnect_max_s < self.reconnect_initial_s:
             raise ValueError("reconnect_max_s must be at least reconnect_initial_s")
+        return self
+
+    @model_validator(mode="after")
+    def _backend_supports(self) -> ConnectionConfig:
+        if self.backend == "mavsdk" and self.signing is not None:
+            # Checked here so the error names both fields; MAVSDK 4.1 has no signing API.
+            raise ValueError(
+                "backend mavsdk cannot sign (MAVSDK has no MAVLink signing API): "
+                "use backend pymavlink with signing, or remove signing"
+            )
         return self
 
     @field_validator("url")
@@ -399,6 +417,15 @@ class MissionConfig(Strict):
         default=None,
         description="status socket path; null: $RUNTIME_DIRECTORY/status.sock under systemd",
     )
+
+    @model_validator(mode="after")
+    def _backend_autopilot(self) -> MissionConfig:
+        if self.connection.backend == "mavsdk" and self.autopilot == "ardupilot":
+            raise ValueError(
+                "connection.backend mavsdk flies PX4 only (autopilot: ardupilot needs backend "
+                "pymavlink)"
+            )
+        return self
 
 
 def _resolve(base: Path, path: str) -> Path:

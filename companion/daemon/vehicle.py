@@ -1,10 +1,12 @@
 """The vehicle as the daemon sees it: an interface, so a MAVSDK backend can sit beside pymavlink.
 
-`companion.mavlink.vehicle.MavlinkVehicle` implements it today. A backend owns its transport,
-folds what it receives into an `Estimate` (receive-stamped), and carries out the state
-machine's `Action` values in its autopilot's terms. It never sends a setpoint on its own:
-`send_setpoint` is called by the daemon's tick only (a MAVSDK backend must therefore stop
-MAVSDK's own 20 Hz re-send of the last setpoint, see MAVLINK.md).
+Two backends implement it: `companion.mavlink.vehicle.MavlinkVehicle` (pymavlink, the default)
+and `companion.mavsdk_backend.vehicle.MavsdkVehicle` (MAVSDK, ``connection.backend: mavsdk``). A
+backend owns its transport, folds what it receives into an `Estimate` (receive-stamped), and
+carries out the state machine's `Action` values in its autopilot's terms. It never sends a
+setpoint on its own: `send_setpoint` is called by the daemon's tick only, and a tick that sends
+none calls `stop_setpoints` (MAVSDK re-sends the last setpoint at 20 Hz by itself: its backend
+must stop that, see MAVLINK.md).
 """
 
 from __future__ import annotations
@@ -123,6 +125,10 @@ class VehicleLink(Protocol):
             (The stamp is taken before the send call: on a loaded host the call itself can
             return late because the receiver was woken on our CPU, after delivery.)
         """
+        ...
+
+    def stop_setpoints(self) -> None:
+        """This tick sends no setpoint: make sure none goes out by itself until the next one."""
         ...
 
     def execute(self, action: Action) -> None:

@@ -504,6 +504,9 @@ class MavlinkVehicle:
         handed_s = self._clock()
         return handed_s if self.link.send(data) else None
 
+    def stop_setpoints(self) -> None:
+        """See `VehicleLink.stop_setpoints` (nothing to do: only the tick sends setpoints)."""
+
     def execute(self, action: Action) -> None:
         """See `VehicleLink.execute`."""
         fl, est = self.flavour, self._estimate

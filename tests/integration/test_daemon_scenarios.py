@@ -28,17 +28,29 @@ HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
+MAVSDK = {"connection": {"backend": "mavsdk"}}
+"""Mission override: the MAVSDK vehicle backend (PX4 only)."""
+# (autopilot, backend): both autopilots on pymavlink, PX4 on MAVSDK. The MAVSDK duplicates of
+# the slower cases are opt-in (``-m slow``); reach, pilot override, SIGKILL and SIGTERM are not.
+BACKENDS = [("px4", "pymavlink"), ("ardupilot", "pymavlink"), ("px4", "mavsdk")]
+
+
+def backend_mission(backend: str, **more: Any) -> dict[str, Any]:
+    """Mission overrides selecting ``backend`` (plus ``more``)."""
+    return {**(MAVSDK if backend == "mavsdk" else {}), **more}
+
 
 def log_rows(path: Path) -> list[dict[str, str]]:
     with path.open() as fh:
         return list(csv.DictReader(fh))
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+@pytest.mark.parametrize(("autopilot", "backend"), BACKENDS)
 async def test_wait_engagement_moves_nothing_until_the_pilot_switches_then_flies(
-    autopilot: str,
+    autopilot: str, backend: str
 ) -> None:
-    async with flight(autopilot, mission={"engagement": "wait"}) as (vehicle, daemon):
+    mission = backend_mission(backend, engagement="wait")
+    async with flight(autopilot, mission=mission) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.READY, 5.0, "ready")
         start = vehicle.truth().pos_ned_m.copy()
         mode = vehicle.mode_name()
@@ -57,12 +69,13 @@ async def test_wait_engagement_moves_nothing_until_the_pilot_switches_then_flies
     assert report["collisions"] == []
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+@pytest.mark.parametrize(("autopilot", "backend"), BACKENDS)
 async def test_pilot_override_stops_the_setpoints_within_one_tick_and_never_reengages(
-    autopilot: str, tmp_path: Path
+    autopilot: str, backend: str, tmp_path: Path
 ) -> None:
     log = tmp_path / "log.csv"
-    async with flight(autopilot, "paper_sec41", mission={"flight_log": str(log)}) as (
+    mission = backend_mission(backend, flight_log=str(log))
+    async with flight(autopilot, "paper_sec41", mission=mission) as (
         vehicle,
         daemon,
     ):
@@ -93,11 +106,18 @@ async def test_pilot_override_stops_the_setpoints_within_one_tick_and_never_reen
     assert all(r["setpoint"] == "none" for r in rows[first:])  # ...sent nothing, nor any after
 
 
-@pytest.mark.parametrize(("autopilot", "action"), [("px4", "land"), ("ardupilot", "hold")])
+@pytest.mark.parametrize(
+    ("autopilot", "action", "backend"),
+    [
+        ("px4", "land", "pymavlink"),
+        ("ardupilot", "hold", "pymavlink"),
+        pytest.param("px4", "land", "mavsdk", marks=pytest.mark.slow),
+    ],
+)
 async def test_pose_blackout_triggers_the_failsafe_action_and_it_stays_until_reengaged(
-    autopilot: str, action: str
+    autopilot: str, action: str, backend: str
 ) -> None:
-    mission = {"failsafe": {"actions": {"pose_stale": action}}}
+    mission = backend_mission(backend, failsafe={"actions": {"pose_stale": action}})
     action_mode = {"land": {"px4": "AUTO.LAND"}, "hold": HOLD}[action][autopilot]
     async with flight(autopilot, mission=mission) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.NAVIGATING, 30.0, "navigating")
@@ -169,15 +189,21 @@ class Faulty:
 
 
 @pytest.mark.parametrize(
-    ("fault", "reason"), [("nan", "not finite"), ("stall", "overran 5 ticks in a row")]
+    ("fault", "reason", "backend"),
+    [
+        ("nan", "not finite", "pymavlink"),
+        ("stall", "overran 5 ticks in a row", "pymavlink"),
+        pytest.param("nan", "not finite", "mavsdk", marks=pytest.mark.slow),
+        pytest.param("stall", "overran 5 ticks in a row", "mavsdk", marks=pytest.mark.slow),
+    ],
 )
 async def test_a_faulty_law_triggers_its_failsafe_and_nothing_invalid_reaches_the_wire(
-    fault: str, reason: str
+    fault: str, reason: str, backend: str
 ) -> None:
     def make(inner: Any) -> Faulty:
         return Faulty(inner, 50, fault)
 
-    async with flight("px4", law=make) as (vehicle, daemon):
+    async with flight("px4", law=make, mission=backend_mission(backend)) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.FAILSAFE, 30.0, "failsafe")
         assert reason in daemon.memory.reason
         await until(lambda: vehicle.mode_name() == "AUTO.LOITER", 3.0, "hold")

@@ -1,0 +1,1 @@
+"""The MAVSDK vehicle backend (``connection.backend: mavsdk``): `MavsdkVehicle` and its codec."""
