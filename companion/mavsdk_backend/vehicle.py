@@ -249,6 +249,9 @@ class MavsdkVehicle:
         from mavsdk.plugins.telemetry import Telemetry
 
         kind = system.autopilot_type()
+        if kind in (Autopilot.UNKNOWN, Autopilot.GENERIC):
+            # MAVSDK files a component it heard before its HEARTBEAT as generic: wait for it.
+            return
         if kind != Autopilot.PX4 or (self._expected is not None and self._expected is not PX4):
             name = "ardupilot" if kind == Autopilot.ARDUPILOT else str(kind.name).lower()
             self._fatal = LinkError(
@@ -457,9 +460,7 @@ class MavsdkVehicle:
         forward, right, down = ned_to_heading_frame(
             (float(v[0]), float(v[1]), float(v[2])), yaw if math.isfinite(yaw) else 0.0
         )
-        setpoint = VelocityBodyYawspeed(
-            forward, right, down, math.degrees(command.yaw_rate_rad_s)
-        )
+        setpoint = VelocityBodyYawspeed(forward, right, down, math.degrees(command.yaw_rate_rad_s))
         with self._lock:
             if self._offboard is None:
                 self._offboard = Offboard(self._system)

@@ -65,9 +65,16 @@ def speed(v: Any) -> float:
     return math.hypot(*v.truth().vel_ned_m_s)
 
 
-def fly_until_moving(vehicle: ThreadedMockVehicle, tmp_path: Path) -> subprocess.Popen[str]:
+# (autopilot, connection.backend): the MAVSDK backend flies PX4 only.
+BACKENDS = [("px4", "pymavlink"), ("ardupilot", "pymavlink"), ("px4", "mavsdk")]
+
+
+def fly_until_moving(
+    vehicle: ThreadedMockVehicle, tmp_path: Path, backend: str = "pymavlink"
+) -> subprocess.Popen[str]:
     autopilot = vehicle.vehicle.config.autopilot
-    mission = write_mission(tmp_path, connection={"url": f"udpout:127.0.0.1:{vehicle.udp_port}"})
+    url = f"udpout:127.0.0.1:{vehicle.udp_port}"
+    mission = write_mission(tmp_path, connection={"url": url, "backend": backend})
     proc = companion("run", str(mission))
     try:
         vehicle.wait_for(
@@ -82,11 +89,11 @@ def fly_until_moving(vehicle: ThreadedMockVehicle, tmp_path: Path) -> subprocess
     return proc
 
 
-@pytest.mark.parametrize("vehicle", ["px4", "ardupilot"], indirect=True)
+@pytest.mark.parametrize(("vehicle", "backend"), BACKENDS, indirect=["vehicle"])
 def test_sigterm_commands_the_safe_action_exits_0_and_completes_the_log(
-    vehicle: ThreadedMockVehicle, tmp_path: Path
+    vehicle: ThreadedMockVehicle, backend: str, tmp_path: Path
 ) -> None:
-    proc = fly_until_moving(vehicle, tmp_path)
+    proc = fly_until_moving(vehicle, tmp_path, backend)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=10.0)
     assert proc.returncode == 0, err
@@ -103,11 +110,12 @@ def test_sigterm_commands_the_safe_action_exits_0_and_completes_the_log(
     assert rows[-1][header.index("state")] in ("navigating", "holding")
 
 
-@pytest.mark.parametrize("vehicle", ["px4", "ardupilot"], indirect=True)
+@pytest.mark.parametrize(("vehicle", "backend"), BACKENDS, indirect=["vehicle"])
 def test_sigkill_mid_flight_stops_the_vehicle_within_the_setpoint_loss_bound(
-    vehicle: ThreadedMockVehicle, tmp_path: Path
+    vehicle: ThreadedMockVehicle, backend: str, tmp_path: Path
 ) -> None:
-    proc = fly_until_moving(vehicle, tmp_path)
+    # With MAVSDK embedded, its re-send thread dies with the daemon: the stream stops too.
+    proc = fly_until_moving(vehicle, tmp_path, backend)
     proc.kill()
     at_kill = vehicle.truth()
     killed = time.monotonic()
