@@ -64,6 +64,8 @@ _ACTIONS: tuple[SafeAction, ...] = ("hold", "land", "rtl")
 _COMPONENT_ID = ev.MAV_COMP_ID_ONBOARD_COMPUTER
 _MAV_TYPE_QUADROTOR = 2
 _WATCH_PERIOD_S = 0.01
+_YAW_PREDICTION_MAX_S = 0.1
+"""Longest attitude age the heading is extrapolated over (older: the pose failsafe's business)."""
 
 
 class MavsdkVehicle:
@@ -126,6 +128,7 @@ class MavsdkVehicle:
         self._lock = threading.Lock()
         self._streaming = False
         self._last_setpoint_s = -math.inf
+        self._last_yaw_rate_rad_s = 0.0
         self._closing = threading.Event()
         self._watchdog: threading.Thread | None = None
 
@@ -201,11 +204,14 @@ class MavsdkVehicle:
     async def open(self) -> None:
         """See `VehicleLink.open`: start MAVSDK on the URL; the vehicle is picked when heard."""
         try:
-            from mavsdk import Configuration, Mavsdk
+            from mavsdk import ComponentType, Configuration, Mavsdk
         except ImportError as exc:  # pragma: no cover - mavsdk is a dependency
             raise LinkError(f"connection.backend mavsdk needs the mavsdk package: {exc}") from exc
         self._loop = asyncio.get_running_loop()
-        config = Configuration.create_manual(self._own_system_id, _COMPONENT_ID, True)
+        # An onboard computer (MAV_TYPE 18, component 191), never a GCS: the companion type
+        # gives the heartbeat type; the ids are ours (MAVSDK's own would be component 195).
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        config.system_id, config.component_id = self._own_system_id, _COMPONENT_ID
         self._mavsdk = Mavsdk(config)
         url = mavsdk_url(self.url)
         try:
@@ -455,16 +461,20 @@ class MavsdkVehicle:
 
         if self.flavour is None or self._system is None:
             return None
-        yaw = self._estimate.yaw_rad
+        est = self._estimate
+        yaw = est.yaw_rad if math.isfinite(est.yaw_rad) else 0.0
+        handed_s = self._clock()
+        # PX4 rotates by its heading when the setpoint arrives: predict it from the last
+        # attitude with the yaw rate we last asked for (a 20 ms old attitude at 1.5 rad/s is
+        # 0.03 rad, a 3 % sideways error that the CBF filter does not know about).
+        age_s = min(max(handed_s - est.attitude_rx_s, 0.0), _YAW_PREDICTION_MAX_S)
+        yaw += self._last_yaw_rate_rad_s * age_s
         v = command.vel_ned_m_s
-        forward, right, down = ned_to_heading_frame(
-            (float(v[0]), float(v[1]), float(v[2])), yaw if math.isfinite(yaw) else 0.0
-        )
+        forward, right, down = ned_to_heading_frame((float(v[0]), float(v[1]), float(v[2])), yaw)
         setpoint = VelocityBodyYawspeed(forward, right, down, math.degrees(command.yaw_rate_rad_s))
         with self._lock:
             if self._offboard is None:
                 self._offboard = Offboard(self._system)
-            handed_s = self._clock()
             try:
                 self._offboard.set_velocity_body(setpoint)
             except Exception as exc:
@@ -473,6 +483,7 @@ class MavsdkVehicle:
                 return None
             self._streaming = True
             self._last_setpoint_s = handed_s
+        self._last_yaw_rate_rad_s = command.yaw_rate_rad_s
         return handed_s
 
     def stop_setpoints(self) -> None:
