@@ -221,11 +221,14 @@ class MavsdkVehicle:
             self.close()
             raise LinkError(f"cannot open {self.url} (MAVSDK {url}): {exc}") from exc
         self._mavsdk.subscribe_on_new_system(lambda *_: self._to_loop(self._find_system))
+        self._watchdog_thread_start()
+        logger.info("MAVSDK %s on %s (embedded)", self._mavsdk.version(), url)
+
+    def _watchdog_thread_start(self) -> None:
         self._watchdog = threading.Thread(
             target=self._watch, name="mavsdk-setpoint-watchdog", daemon=True
         )
         self._watchdog.start()
-        logger.info("MAVSDK %s on %s (embedded)", self._mavsdk.version(), url)
 
     def _to_loop(self, fn: Callable[..., None], *args: Any) -> None:
         """Hand a MAVSDK callback (on MAVSDK's thread) to the event loop; drop it once closed."""
