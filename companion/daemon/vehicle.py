@@ -11,11 +11,15 @@ must stop that, see MAVLINK.md).
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import math
 from collections.abc import Callable, Mapping
 from typing import Protocol
 
 from companion.daemon.machine import Action, SafeAction, State
 from companion.estimate import Estimate
+from companion.mavlink.autopilot import Flavour
 from companion.types import FloatArray, VelocityCommand
 
 
@@ -142,3 +146,117 @@ class VehicleLink(Protocol):
     def mode_accepted(self) -> bool:
         """True if a mode command was ACCEPTED since the last `wait_update` call began."""
         ...
+
+
+class PoseRateWatch:
+    """When to ask for the pose streams again: they arrive much slower than requested.
+
+    A SET_MESSAGE_INTERVAL can be lost like any datagram, and ArduPilot streams the pose at a
+    few Hz until asked: without this, one lost request would leave the pose-staleness failsafe
+    a hair-trigger for the whole flight. Shared by the backends; `count` is bumped per pose.
+    """
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self.count = 0
+        self.last_request_s = -math.inf
+        self._window: tuple[float, int] | None = None
+
+    def slow_rate_hz(self, now_s: float) -> float | None:
+        """The measured rate if the streams should be requested now, else None."""
+        if self._window is None:
+            self._window = (now_s, self.count)
+            return None
+        t0, n0 = self._window
+        if now_s - t0 < 1.0:
+            return None
+        rate_hz = (self.count - n0) / (now_s - t0)
+        self._window = (now_s, self.count)
+        if rate_hz < 0.6 * self.rate_hz and now_s - self.last_request_s >= 2.0:
+            return rate_hz
+        return None
+
+
+class UpdateSignal:
+    """`VehicleLink.wait_update` and `mode_accepted` for a backend: heartbeats and mode ACKs."""
+
+    def __init__(self) -> None:
+        self._event = asyncio.Event()
+        self.mode_accepted = False
+
+    def heartbeat(self) -> None:
+        """A heartbeat came."""
+        self._event.set()
+
+    def accepted(self) -> None:
+        """A mode command was accepted."""
+        self.mode_accepted = True
+        self._event.set()
+
+    async def wait(self, timeout_s: float) -> bool:
+        """Wait for the next heartbeat or acceptance; True if one came."""
+        self._event.clear()
+        self.mode_accepted = False
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout_s):
+                await self._event.wait()
+                return True
+        return False
+
+
+class VehicleBasics:
+    """What every backend answers the same way, from its estimate, flavour and signals.
+
+    Mixed into a backend that keeps ``flavour`` (None until detected), ``_estimate``,
+    ``_fatal``, ``_update`` (an `UpdateSignal`) and ``_pose_listener``.
+    """
+
+    flavour: Flavour | None
+    _estimate: Estimate
+    _fatal: Exception | None
+    _update: UpdateSignal
+    _pose_listener: Callable[[], None] | None
+
+    @property
+    def estimate(self) -> Estimate:
+        """See `VehicleLink.estimate`."""
+        return self._estimate
+
+    @property
+    def autopilot(self) -> str | None:
+        """See `VehicleLink.autopilot`."""
+        return self.flavour.name if self.flavour else None
+
+    @property
+    def fatal(self) -> Exception | None:
+        """See `VehicleLink.fatal`."""
+        return self._fatal
+
+    @property
+    def reboots(self) -> int:
+        """See `VehicleLink.reboots`."""
+        return self._estimate.reboots
+
+    def set_pose_listener(self, listener: Callable[[], None] | None) -> None:
+        """See `VehicleLink.set_pose_listener`."""
+        self._pose_listener = listener
+
+    def in_guided_mode(self) -> bool:
+        """See `VehicleLink.in_guided_mode` (the reported mode, nothing else)."""
+        return self.flavour is not None and self.flavour.is_guided(self._estimate.custom_mode)
+
+    def action_mode(self) -> SafeAction | None:
+        """See `VehicleLink.action_mode`."""
+        return self.flavour.action_of(self._estimate.custom_mode) if self.flavour else None
+
+    def mode_name(self) -> str:
+        """See `VehicleLink.mode_name`."""
+        return self.flavour.mode_name(self._estimate.custom_mode) if self.flavour else ""
+
+    async def wait_update(self, timeout_s: float) -> bool:
+        """See `VehicleLink.wait_update`."""
+        return await self._update.wait(timeout_s)
+
+    def mode_accepted(self) -> bool:
+        """See `VehicleLink.mode_accepted`."""
+        return self._update.mode_accepted

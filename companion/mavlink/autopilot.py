@@ -63,6 +63,13 @@ class Flavour:
         """True if ``custom_mode`` is the mode that performs ``action``."""
         return self.mode_of(custom_mode) == self.actions[action]
 
+    def action_of(self, custom_mode: int) -> SafeAction | None:
+        """The safe action whose mode ``custom_mode`` is, if any."""
+        for action in ("hold", "land", "rtl"):
+            if self.is_action_mode(custom_mode, action):
+                return action
+        return None
+
     def action_mode(self, action: SafeAction) -> ModeNumbers:
         """The mode that performs ``action``."""
         return self.actions[action]

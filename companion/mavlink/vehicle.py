@@ -19,7 +19,6 @@ never signs with an old one.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import time
@@ -36,6 +35,7 @@ from companion.daemon.machine import (
     State,
     Takeoff,
 )
+from companion.daemon.vehicle import PoseRateWatch, UpdateSignal, VehicleBasics
 from companion.errors import LinkError
 from companion.estimate import Drop, Estimate, fold_checked
 from companion.mavlink import events as ev
@@ -55,6 +55,7 @@ from companion.types import FloatArray, VelocityCommand
 logger = logging.getLogger(__name__)
 
 _ACTIONS: tuple[SafeAction, ...] = ("hold", "land", "rtl")
+
 _SYSTEM_STATUS = {
     State.CONNECTING: ev.MAV_STATE_STANDBY,
     State.WAITING_FOR_POSITION: ev.MAV_STATE_STANDBY,
@@ -75,7 +76,7 @@ def _action_mode_name(flavour: Flavour, action: SafeAction) -> str:
     return next((n for n, m in flavour.safe_modes.items() if m == mode), str(mode))
 
 
-class MavlinkVehicle:
+class MavlinkVehicle(VehicleBasics):
     """One vehicle over MAVLink.
 
     Args:
@@ -119,11 +120,8 @@ class MavlinkVehicle:
         self._clock = clock
         self._fatal: LinkError | None = None
         self._last_heartbeat_s = -math.inf
-        self._pose_count = 0
-        self._rate_window: tuple[float, int] | None = None
-        self._last_stream_request_s = -math.inf
-        self._update = asyncio.Event()
-        self._mode_accepted = False
+        self._pose_rate = PoseRateWatch(pose_rate_hz)
+        self._update = UpdateSignal()
         self._pose_listener: Callable[[], None] | None = None
         self._pin = vehicle_system_id
         self._vehicle_addr: Address | None = None
@@ -140,21 +138,6 @@ class MavlinkVehicle:
         self._raw_params: dict[str, tuple[float, int]] = {}
 
     # -- VehicleLink properties ----------------------------------------------------------------
-
-    @property
-    def estimate(self) -> Estimate:
-        """See `VehicleLink.estimate`."""
-        return self._estimate
-
-    @property
-    def autopilot(self) -> str | None:
-        """See `VehicleLink.autopilot`."""
-        return self.flavour.name if self.flavour else None
-
-    @property
-    def fatal(self) -> Exception | None:
-        """See `VehicleLink.fatal`."""
-        return self._fatal
 
     @property
     def prestream_s(self) -> float:
@@ -185,11 +168,6 @@ class MavlinkVehicle:
     def connected(self) -> bool:
         """See `VehicleLink.connected`."""
         return self.link.connected
-
-    @property
-    def reboots(self) -> int:
-        """See `VehicleLink.reboots`."""
-        return self._estimate.reboots
 
     def counters(self) -> dict[str, int]:
         """See `VehicleLink.counters`."""
@@ -263,10 +241,6 @@ class MavlinkVehicle:
             except OSError as exc:
                 logger.warning("signing: cannot save the timestamp at exit: %s", exc)
 
-    def set_pose_listener(self, listener: Callable[[], None] | None) -> None:
-        """See `VehicleLink.set_pose_listener`."""
-        self._pose_listener = listener
-
     def _on_events(self, events: list[ev.Event], rx_s: float, addr: Address | None) -> None:
         est = self._estimate
         counts = self._counts
@@ -287,21 +261,20 @@ class MavlinkVehicle:
                 self._vehicle_addr = addr
                 self.link.lock_peer(addr)
             if isinstance(e, ev.LocalPosition):
-                self._pose_count += 1
+                self._pose_rate.count += 1
                 pose_in = True
             elif isinstance(e, ev.Attitude):
                 pose_in = True
             elif isinstance(e, ev.Heartbeat):
-                self._update.set()
+                self._update.heartbeat()
             elif (
                 isinstance(e, ev.CommandAck)
                 and e.command == ev.MAV_CMD_DO_SET_MODE
                 and e.accepted
                 and self._ack_is_ours(e)
             ):
-                self._mode_accepted = True
                 self._mode_ack_s = rx_s
-                self._update.set()
+                self._update.accepted()
             elif isinstance(e, ev.ParamValue):
                 self._raw_params[e.name] = (e.wire_value, e.param_type)
                 self._decode_params()
@@ -446,44 +419,13 @@ class MavlinkVehicle:
         )  # fmt: skip
 
     def _watch_pose_rate(self, now_s: float) -> None:
-        """Ask for the streams again while the pose arrives much slower than requested.
-
-        A SET_MESSAGE_INTERVAL can be lost like any datagram, and ArduPilot streams the pose at
-        a few Hz until asked: without this, one lost request would leave the pose-staleness
-        failsafe a hair-trigger for the whole flight.
-        """
-        if self._rate_window is None:
-            self._rate_window = (now_s, self._pose_count)
-            return
-        t0, n0 = self._rate_window
-        if now_s - t0 < 1.0:
-            return
-        rate_hz = (self._pose_count - n0) / (now_s - t0)
-        self._rate_window = (now_s, self._pose_count)
-        if rate_hz < 0.6 * self._pose_rate_hz and now_s - self._last_stream_request_s >= 2.0:
+        """Ask for the streams again while the pose arrives much slower than requested."""
+        rate_hz = self._pose_rate.slow_rate_hz(now_s)
+        if rate_hz is not None:
             logger.info(
                 "pose arrives at %.1f Hz, asking for %.0f Hz again", rate_hz, self._pose_rate_hz
             )
             self.execute(RequestStreams())
-
-    # -- modes ---------------------------------------------------------------------------------
-
-    def in_guided_mode(self) -> bool:
-        """See `VehicleLink.in_guided_mode`."""
-        return self.flavour is not None and self.flavour.is_guided(self._estimate.custom_mode)
-
-    def action_mode(self) -> SafeAction | None:
-        """See `VehicleLink.action_mode`."""
-        if self.flavour is None:
-            return None
-        for a in _ACTIONS:
-            if self.flavour.is_action_mode(self._estimate.custom_mode, a):
-                return a
-        return None
-
-    def mode_name(self) -> str:
-        """See `VehicleLink.mode_name`."""
-        return self.flavour.mode_name(self._estimate.custom_mode) if self.flavour else ""
 
     # -- sending -------------------------------------------------------------------------------
 
@@ -524,7 +466,7 @@ class MavlinkVehicle:
             logger.info("commanding takeoff to %.1f m", action.height_m)
             self.link.send(c.encode_takeoff(sysid, compid, action.height_m))
         elif isinstance(action, RequestStreams):
-            self._last_stream_request_s = self._clock()
+            self._pose_rate.last_request_s = self._clock()
             # One datagram: an autopilot that starts a stream at its request then starts the
             # two pose streams on the same step, so a tick never waits for the second half of
             # a pose (the split between them adds to the pose-to-setpoint latency).
@@ -541,17 +483,3 @@ class MavlinkVehicle:
             if self._want_origin:
                 self.link.send(c.encode_request_message(sysid, compid, ev.MSG_ID_GPS_GLOBAL_ORIGIN))
                 self.link.send(c.encode_request_message(sysid, compid, ev.MSG_ID_HOME_POSITION))
-
-    async def wait_update(self, timeout_s: float) -> bool:
-        """See `VehicleLink.wait_update`."""
-        self._update.clear()
-        self._mode_accepted = False
-        with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout(timeout_s):
-                await self._update.wait()
-                return True
-        return False
-
-    def mode_accepted(self) -> bool:
-        """See `VehicleLink.mode_accepted`."""
-        return self._mode_accepted

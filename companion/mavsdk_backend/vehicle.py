@@ -43,11 +43,11 @@ from companion.daemon.machine import (
     Action,
     Arm,
     RequestStreams,
-    SafeAction,
     SetMode,
     State,
     Takeoff,
 )
+from companion.daemon.vehicle import PoseRateWatch, UpdateSignal, VehicleBasics
 from companion.errors import LinkError
 from companion.estimate import Drop, Estimate, fold_checked
 from companion.mavlink import events as ev
@@ -60,7 +60,6 @@ from companion.types import VelocityCommand, vec3
 
 logger = logging.getLogger(__name__)
 
-_ACTIONS: tuple[SafeAction, ...] = ("hold", "land", "rtl")
 _COMPONENT_ID = ev.MAV_COMP_ID_ONBOARD_COMPUTER
 _MAV_TYPE_QUADROTOR = 2
 _WATCH_PERIOD_S = 0.01
@@ -68,7 +67,7 @@ _YAW_PREDICTION_MAX_S = 0.1
 """Longest attitude age the heading is extrapolated over (older: the pose failsafe's business)."""
 
 
-class MavsdkVehicle:
+class MavsdkVehicle(VehicleBasics):
     """One PX4 vehicle over MAVSDK (embedded: the library runs inside the daemon's process).
 
     Args:
@@ -116,14 +115,11 @@ class MavsdkVehicle:
         self._flight_mode: int | None = None
         self._armed = False
         self._health_ok: bool | None = None
-        self._update = asyncio.Event()
-        self._mode_accepted = False
+        self._update = UpdateSignal()
         self._pose_listener: Callable[[], None] | None = None
         self._pending: set[str] = set()
         self._rerequest = False
-        self._pose_count = 0
-        self._rate_window: tuple[float, int] | None = None
-        self._last_stream_request_s = -math.inf
+        self._pose_rate = PoseRateWatch(pose_rate_hz)
         # The offboard plugin and "MAVSDK is re-sending" are shared with the watchdog thread.
         self._lock = threading.Lock()
         self._streaming = False
@@ -133,21 +129,6 @@ class MavsdkVehicle:
         self._watchdog: threading.Thread | None = None
 
     # -- VehicleLink properties ----------------------------------------------------------------
-
-    @property
-    def estimate(self) -> Estimate:
-        """See `VehicleLink.estimate`."""
-        return self._estimate
-
-    @property
-    def autopilot(self) -> str | None:
-        """See `VehicleLink.autopilot`."""
-        return self.flavour.name if self.flavour else None
-
-    @property
-    def fatal(self) -> Exception | None:
-        """See `VehicleLink.fatal`."""
-        return self._fatal
 
     @property
     def prestream_s(self) -> float:
@@ -168,11 +149,6 @@ class MavsdkVehicle:
     def connected(self) -> bool:
         """See `VehicleLink.connected` (MAVSDK reopens its transports itself)."""
         return self._mavsdk is not None
-
-    @property
-    def reboots(self) -> int:
-        """See `VehicleLink.reboots`."""
-        return self._estimate.reboots
 
     @property
     def resending(self) -> bool:
@@ -312,7 +288,7 @@ class MavsdkVehicle:
             ev.MAV_AUTOPILOT_PX4, base, px4_custom_mode(self._flight_mode), ev.MAV_STATE_ACTIVE,
         )  # fmt: skip
         if self._fold(hb, rx_s):
-            self._update.set()
+            self._update.heartbeat()
 
     def _on_flight_mode(self, mode: Any, rx_s: float) -> None:
         self._flight_mode = int(mode)
@@ -331,7 +307,7 @@ class MavsdkVehicle:
             vec3(p.north_m, p.east_m, p.down_m), vec3(v.north_m_s, v.east_m_s, v.down_m_s),
         )  # fmt: skip
         if self._fold(event, rx_s):
-            self._pose_count += 1
+            self._pose_rate.count += 1
             if self._pose_listener is not None:
                 self._pose_listener()
 
@@ -377,10 +353,6 @@ class MavsdkVehicle:
         self._estimate = est
         return True
 
-    def set_pose_listener(self, listener: Callable[[], None] | None) -> None:
-        """See `VehicleLink.set_pose_listener`."""
-        self._pose_listener = listener
-
     def close(self) -> None:
         """See `VehicleLink.close`: silence, unsubscribe, stop MAVSDK (idempotent)."""
         self._closing.set()
@@ -420,36 +392,10 @@ class MavsdkVehicle:
 
     def _watch_pose_rate(self, now_s: float) -> None:
         """Ask for the streams again while the pose arrives much slower than requested."""
-        if self._rate_window is None:
-            self._rate_window = (now_s, self._pose_count)
-            return
-        t0, n0 = self._rate_window
-        if now_s - t0 < 1.0:
-            return
-        rate_hz = (self._pose_count - n0) / (now_s - t0)
-        self._rate_window = (now_s, self._pose_count)
-        if rate_hz < 0.6 * self._pose_rate_hz and now_s - self._last_stream_request_s >= 2.0:
+        rate_hz = self._pose_rate.slow_rate_hz(now_s)
+        if rate_hz is not None:
             logger.info("pose at %.1f Hz, asking MAVSDK for %.0f Hz", rate_hz, self._pose_rate_hz)
             self.execute(RequestStreams())
-
-    # -- modes ---------------------------------------------------------------------------------
-
-    def in_guided_mode(self) -> bool:
-        """See `VehicleLink.in_guided_mode` (the reported mode, never ``is_active()``)."""
-        return self.flavour is not None and self.flavour.is_guided(self._estimate.custom_mode)
-
-    def action_mode(self) -> SafeAction | None:
-        """See `VehicleLink.action_mode`."""
-        if self.flavour is None:
-            return None
-        for a in _ACTIONS:
-            if self.flavour.is_action_mode(self._estimate.custom_mode, a):
-                return a
-        return None
-
-    def mode_name(self) -> str:
-        """See `VehicleLink.mode_name`."""
-        return self.flavour.mode_name(self._estimate.custom_mode) if self.flavour else ""
 
     # -- sending -------------------------------------------------------------------------------
 
@@ -548,7 +494,7 @@ class MavsdkVehicle:
             act.set_takeoff_altitude_async(action.height_m, lambda *_: None)
             self._call("takeoff", act.takeoff_async)
         elif isinstance(action, RequestStreams):
-            self._last_stream_request_s = self._clock()
+            self._pose_rate.last_request_s = self._clock()
             for set_rate, hz in (
                 (tel.set_rate_position_velocity_ned_async, self._pose_rate_hz),
                 (tel.set_rate_attitude_euler_async, self._pose_rate_hz),
@@ -566,24 +512,9 @@ class MavsdkVehicle:
             self._pending.discard(what)
             if int(result) == 1:  # SUCCESS in both ActionResult and OffboardResult
                 if mode:
-                    self._mode_accepted = True
-                    self._update.set()
+                    self._update.accepted()
                 return
             self._counts["command_failures"] += 1
             self._warn.warning_for(f"cmd-{what}", "MAVSDK %s: %s", what, result.name.lower())
 
         start(lambda result, *_: self._to_loop(done, result))
-
-    async def wait_update(self, timeout_s: float) -> bool:
-        """See `VehicleLink.wait_update`."""
-        self._update.clear()
-        self._mode_accepted = False
-        with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout(timeout_s):
-                await self._update.wait()
-                return True
-        return False
-
-    def mode_accepted(self) -> bool:
-        """See `VehicleLink.mode_accepted`."""
-        return self._mode_accepted
