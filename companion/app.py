@@ -280,10 +280,7 @@ def _control_loop(mission: Mission, clock: Callable[[], float]) -> FixedRateLoop
     """The fixed-rate loop of ``control:`` (phase lock and early wake as configured)."""
     c = mission.config.control
     period_s = 1.0 / c.rate_hz
-    # MAVSDK's position carries no vehicle time to pair with the attitude's, so no pose is ever
-    # "complete" for an early wake: the MAVSDK backend runs the phase lock alone.
-    wake = c.early_wake and mission.config.connection.backend == "pymavlink"
-    early = EarlyWake(period_s, c.early_wake_window) if wake else None
+    early = EarlyWake(period_s, c.early_wake_window) if c.early_wake else None
     lock = None
     if c.phase_lock:
         # With early wake the on-time pose starts the tick at once, so the deadline can sit

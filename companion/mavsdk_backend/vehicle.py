@@ -120,6 +120,8 @@ class MavsdkVehicle(VehicleBasics):
         self._pending: set[str] = set()
         self._rerequest = False
         self._pose_rate = PoseRateWatch(pose_rate_hz)
+        self._attitude_clock: tuple[float, float] | None = None
+        """(vehicle time, receive time) of the last attitude taken: the position's clock."""
         # The offboard plugin and "MAVSDK is re-sending" are shared with the watchdog thread.
         self._lock = threading.Lock()
         self._streaming = False
@@ -173,6 +175,7 @@ class MavsdkVehicle(VehicleBasics):
             "silenced_by_watchdog": c["silenced.watchdog"],
             "silenced_by_action": c["silenced.action"],
             "health_not_ok": c["health_not_ok"],
+            "no_vehicle_time": c["no_vehicle_time"],
         }
 
     # -- I/O -----------------------------------------------------------------------------------
@@ -287,7 +290,7 @@ class MavsdkVehicle(VehicleBasics):
             self._system_id, ev.MAV_COMP_ID_AUTOPILOT1, _MAV_TYPE_QUADROTOR,
             ev.MAV_AUTOPILOT_PX4, base, px4_custom_mode(self._flight_mode), ev.MAV_STATE_ACTIVE,
         )  # fmt: skip
-        if self._fold(hb, rx_s):
+        if self._fold(hb, rx_s) is None:
             self._update.heartbeat()
 
     def _on_flight_mode(self, mode: Any, rx_s: float) -> None:
@@ -299,14 +302,20 @@ class MavsdkVehicle(VehicleBasics):
         self._heartbeat(rx_s)
 
     def _on_pv(self, pv: Any, rx_s: float) -> None:
+        # MAVSDK's position carries no vehicle time. It gets the vehicle time of the last
+        # attitude plus the receive time since (PX4 sends the two together), so that it is
+        # ordered, paired with its attitude and placed on the vehicle's clock like a
+        # LOCAL_POSITION_NED (scripted obstacles run on that clock).
+        if self._attitude_clock is None:
+            self._counts["no_vehicle_time"] += 1
+            return
+        att_t_s, att_rx_s = self._attitude_clock
         p, v = pv.position, pv.velocity
-        # MAVSDK's position carries no vehicle time: it is ordered on our receive clock (the
-        # attitude's time stamp carries the duplicate, reorder and reboot checks).
         event = ev.LocalPosition(
-            self._system_id, ev.MAV_COMP_ID_AUTOPILOT1, rx_s,
+            self._system_id, ev.MAV_COMP_ID_AUTOPILOT1, att_t_s + (rx_s - att_rx_s),
             vec3(p.north_m, p.east_m, p.down_m), vec3(v.north_m_s, v.east_m_s, v.down_m_s),
         )  # fmt: skip
-        if self._fold(event, rx_s):
+        if self._fold(event, rx_s) is None:
             self._pose_rate.count += 1
             if self._pose_listener is not None:
                 self._pose_listener()
@@ -317,7 +326,10 @@ class MavsdkVehicle(VehicleBasics):
             math.radians(att.roll_deg), math.radians(att.pitch_deg), math.radians(att.yaw_deg),
             0.0,
         )  # fmt: skip
-        if self._fold(event, rx_s) and self._pose_listener is not None:
+        drop = self._fold(event, rx_s)
+        if drop in (None, "reboot"):  # a reboot: the new clock from now on
+            self._attitude_clock = (event.time_boot_s, rx_s)
+        if drop is None and self._pose_listener is not None:
             self._pose_listener()
 
     def _on_in_air(self, in_air: Any, rx_s: float) -> None:
@@ -337,21 +349,20 @@ class MavsdkVehicle(VehicleBasics):
     def _on_status_text(self, text: Any, _rx_s: float) -> None:
         logger.info("vehicle says: %s", text.text)
 
-    def _fold(self, event: ev.Event, rx_s: float) -> bool:
-        """Fold one event into the estimate; count it and say why if it was dropped."""
+    def _fold(self, event: ev.Event, rx_s: float) -> Drop | None:
+        """Fold one event into the estimate; count it and say why it was dropped (None: taken)."""
         est, drop = fold_checked(self._estimate, event, rx_s, self._pin)
-        if drop is not None:
-            self._counts[drop] += 1
-            if drop == "reboot":
-                self._rerequest = True
-                logger.warning("autopilot rebooted? ATTITUDE time went back: pose forgotten")
-            elif drop == "out_of_bounds":
-                self._warn.warning_for("out-of-bounds", "dropped impossible values: %s", event)
-            self._estimate = est
-            return False
-        self._counts["accepted"] += 1
         self._estimate = est
-        return True
+        if drop is None:
+            self._counts["accepted"] += 1
+            return None
+        self._counts[drop] += 1
+        if drop == "reboot":
+            self._rerequest = True
+            logger.warning("autopilot rebooted? ATTITUDE time went back: pose forgotten")
+        elif drop == "out_of_bounds":
+            self._warn.warning_for("out-of-bounds", "dropped impossible values: %s", event)
+        return drop
 
     def close(self) -> None:
         """See `VehicleLink.close`: silence, unsubscribe, stop MAVSDK (idempotent)."""

@@ -54,11 +54,17 @@ def test_the_flight_mode_update_is_the_heartbeat_that_detects_a_px4_vehicle() ->
 
 def test_pose_goes_through_the_same_checks_as_pymavlink() -> None:
     v = detected()
+    v._on_pv(pv(1.0, 2.0, -3.0, 0.5), 10.9)  # no attitude yet: no vehicle time to put it on
+    assert v.estimate.pos_ned_m is None and v.counters()["no_vehicle_time"] == 1
+    v._on_attitude(attitude(90.0, 5.0), 10.999)
     v._on_pv(pv(1.0, 2.0, -3.0, 0.5), 11.0)
-    v._on_attitude(attitude(90.0, 5.0), 11.001)
     est = v.estimate
+    # On the vehicle's clock: the attitude's time plus the receive time since.
+    assert est.pose_time_boot_s == pytest.approx(5.001)
+    assert est.pose_complete_since(10.0, 10.0, 0.01)  # paired with its attitude: early wake
     assert est.pos_ned_m is not None and est.pos_ned_m.tolist() == [1.0, 2.0, -3.0]
-    assert est.yaw_rad == pytest.approx(math.pi / 2) and est.pose_age_s(11.1) == pytest.approx(0.1)
+    assert est.yaw_rad == pytest.approx(math.pi / 2)
+    assert est.pose_age_s(11.099) == pytest.approx(0.1)
     v._on_pv(pv(math.nan, 0.0, 0.0), 11.02)  # MAVSDK's "unknown" is NaN: dropped, counted
     v._on_pv(pv(1e6, 0.0, 0.0), 11.03)  # 1000 km away: dropped
     v._on_attitude(attitude(0.0, 5.0), 11.04)  # the same vehicle time: a duplicate
