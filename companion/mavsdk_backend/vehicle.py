@@ -31,12 +31,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, get_args
 
 from companion.daemon.machine import (
@@ -51,12 +52,13 @@ from companion.daemon.vehicle import PoseRateWatch, UpdateSignal, VehicleBasics
 from companion.errors import LinkError
 from companion.estimate import Drop, Estimate, fold_checked
 from companion.mavlink import events as ev
+from companion.mavlink import px4
 from companion.mavlink.autopilot import AutopilotName, Flavour, flavour_by_name
 from companion.mavlink.px4 import PX4
 from companion.mavlink.url import LinkUrl
 from companion.mavsdk_backend.convert import mavsdk_url, ned_to_heading_frame, px4_custom_mode
 from companion.ratelimit import RateLimitedLogger
-from companion.types import VelocityCommand, vec3
+from companion.types import FloatArray, VelocityCommand, vec3
 
 logger = logging.getLogger(__name__)
 
@@ -118,6 +120,8 @@ class MavsdkVehicle(VehicleBasics):
         self._update = UpdateSignal()
         self._pose_listener: Callable[[], None] | None = None
         self._pending: set[str] = set()
+        self._mode_ack_s = -math.inf
+        self._params: dict[str, float] = {}
         self._rerequest = False
         self._pose_rate = PoseRateWatch(pose_rate_hz)
         self._attitude_clock: tuple[float, float] | None = None
@@ -151,6 +155,36 @@ class MavsdkVehicle(VehicleBasics):
     def connected(self) -> bool:
         """See `VehicleLink.connected` (MAVSDK reopens its transports itself)."""
         return self._mavsdk is not None
+
+    @property
+    def mode_ack_s(self) -> float:
+        """Receive time of the last mode command MAVSDK reported accepted (-inf: none)."""
+        return self._mode_ack_s
+
+    @property
+    def param_values(self) -> Mapping[str, float]:
+        """Autopilot parameters read since they were last requested."""
+        return self._params
+
+    def request_params(self, names: tuple[str, ...]) -> None:
+        """Read these parameters through MAVSDK (blocking calls: on a worker thread)."""
+        if self._system is None or self._loop is None:
+            return
+        from mavsdk.plugins.param import Param
+
+        param = Param(self._system)
+        for name in names:
+            self._params.pop(name, None)
+            logger.info("reading parameter %s", name)
+            fut = self._loop.run_in_executor(None, _read_param, param, name)
+            fut.add_done_callback(functools.partial(self._param_read, name))
+
+    def _param_read(self, name: str, fut: asyncio.Future[float | None]) -> None:
+        value = None if fut.cancelled() or fut.exception() else fut.result()
+        if value is None:
+            self._warn.warning_for(f"param-{name}", "cannot read parameter %s", name)
+        else:
+            self._params[name] = value
 
     @property
     def resending(self) -> bool:
@@ -410,8 +444,13 @@ class MavsdkVehicle(VehicleBasics):
 
     # -- sending -------------------------------------------------------------------------------
 
-    def send_setpoint(self, command: VelocityCommand, now_s: float) -> float | None:
+    def send_setpoint(
+        self, command: VelocityCommand, now_s: float, pos_ned_m: FloatArray | None = None
+    ) -> float | None:
         """See `VehicleLink.send_setpoint`: one MAVSDK body-frame velocity + yaw-rate setpoint.
+
+        ``pos_ned_m`` is not sent: MAVSDK's setpoints with a position carry a heading, not a
+        yaw rate (its re-send is silenced instead, so a lost daemon leaves PX4 no setpoint).
 
         The NED velocity is rotated into the heading frame with the estimate's heading (PX4
         rotates it back with its own on arrival; the two differ by the yaw turned in the
@@ -493,9 +532,14 @@ class MavsdkVehicle(VehicleBasics):
                 return
             # A safe action: whatever MAVSDK still holds must not fly on after the mode.
             self._silence("action")
-            logger.info("commanding mode %s", action.target)
-            start = {"hold": act.hold_async, "land": act.land_async,
-                     "rtl": act.return_to_launch_async}[action.target]  # fmt: skip
+            mode = self.flavour.action_mode(action.target)
+            logger.info("commanding mode %s (%s)", action.target, PX4.mode_name(
+                px4.custom_mode(mode.main, mode.sub)))  # fmt: skip
+            # MAVSDK commands PX4's three autonomous safe modes by name, nothing else.
+            start = {
+                px4.AUTO_LOITER: act.hold_async, px4.AUTO_LAND: act.land_async,
+                px4.AUTO_RTL: act.return_to_launch_async,
+            }[mode.sub]  # fmt: skip
             self._call(action.target, start, mode=True)
         elif isinstance(action, Arm):
             logger.info("commanding arm")
@@ -523,9 +567,25 @@ class MavsdkVehicle(VehicleBasics):
             self._pending.discard(what)
             if int(result) == 1:  # SUCCESS in both ActionResult and OffboardResult
                 if mode:
+                    self._mode_ack_s = self._clock()
                     self._update.accepted()
                 return
             self._counts["command_failures"] += 1
             self._warn.warning_for(f"cmd-{what}", "MAVSDK %s: %s", what, result.name.lower())
 
         start(lambda result, *_: self._to_loop(done, result))
+
+
+def _read_param(param: Any, name: str) -> float | None:
+    """One PX4 parameter as a float (PX4's are typed: float first, then int), None if absent."""
+    from mavsdk.plugins.param import ParamError, ParamResult
+
+    try:
+        return float(param.get_param_float(name))
+    except ParamError as exc:
+        if exc.result != ParamResult.WRONG_TYPE:
+            return None
+    try:
+        return float(param.get_param_int(name))
+    except ParamError:
+        return None
