@@ -273,6 +273,7 @@ def mission_vehicle(mission: Mission, clock: Callable[[], float] = time.monotoni
         # The loop's overrun streak, in time: a stalled loop stops MAVSDK's re-send that soon.
         silence_after_s=cfg.failsafe.overrun_streak / cfg.control.rate_hz,
         clock=clock,
+        action_modes=cfg.failsafe.modes.for_autopilot(),
     )
 
 

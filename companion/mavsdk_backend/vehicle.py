@@ -81,6 +81,8 @@ class MavsdkVehicle(VehicleBasics):
         vehicle_system_id: Fly only the autopilot with this system id (None: the first one).
         silence_after_s: Silence MAVSDK's re-send when the tick sent no setpoint for this long.
         clock: Monotonic clock (receive stamps, the watchdog).
+        action_modes: Per autopilot name, the mode name of each safe action (PX4's defaults
+            otherwise; MAVSDK commands AUTO.LOITER, AUTO.LAND and AUTO.RTL).
     """
 
     def __init__(
@@ -93,8 +95,11 @@ class MavsdkVehicle(VehicleBasics):
         vehicle_system_id: int | None = None,
         silence_after_s: float = 0.1,
         clock: Callable[[], float] = time.monotonic,
+        action_modes: Mapping[str, Mapping[str, str]] | None = None,
     ) -> None:
         self.url = url
+        modes = (action_modes or {}).get("px4")
+        self._px4 = PX4.with_action_modes(modes) if modes else PX4
         self.flavour: Flavour | None = None
         self._expected = flavour_by_name(expected) if expected is not None else None
         self._own_system_id = system_id or 1
@@ -121,6 +126,7 @@ class MavsdkVehicle(VehicleBasics):
         self._pose_listener: Callable[[], None] | None = None
         self._pending: set[str] = set()
         self._mode_ack_s = -math.inf
+        self._said_no_position = False
         self._params: dict[str, float] = {}
         self._rerequest = False
         self._pose_rate = PoseRateWatch(pose_rate_hz)
@@ -424,7 +430,7 @@ class MavsdkVehicle(VehicleBasics):
         if self._system is None and self._mavsdk is not None:
             self._find_system()
         if self.flavour is None and self._estimate.detected and self._fatal is None:
-            self.flavour = PX4
+            self.flavour = self._px4
             logger.info(
                 "vehicle detected over MAVSDK: px4, system %d, mode %s",
                 self._system_id, PX4.mode_name(self._estimate.custom_mode),
@@ -460,6 +466,12 @@ class MavsdkVehicle(VehicleBasics):
 
         if self.flavour is None or self._system is None:
             return None
+        if pos_ned_m is not None and not self._said_no_position:
+            self._said_no_position = True
+            logger.warning(
+                "MAVSDK backend: velocity + yaw-rate setpoints only; the position target of "
+                "control.setpoint position_velocity is not sent (MAVSDK's carry a heading)"
+            )
         est = self._estimate
         yaw = est.yaw_rad if math.isfinite(est.yaw_rad) else 0.0
         handed_s = self._clock()
