@@ -117,9 +117,16 @@ async def test_pilot_override_stops_the_setpoints_within_one_tick_and_never_reen
 async def test_pose_blackout_triggers_the_failsafe_action_and_it_stays_until_reengaged(
     autopilot: str, action: str, backend: str
 ) -> None:
-    mission = backend_mission(backend, failsafe={"actions": {"pose_stale": action}})
+    # With the set-up's 1 s COM_OF_LOSS_T, PX4's own offboard-loss hold starts during the 2 s
+    # blackout, before our retried command can cross, and the daemon rightly yields to it. This
+    # case is about our action, so PX4 gets a 3 s timeout here (allowed by the mission).
+    loss = {"px4": 3.0, "ardupilot": 1.0}[autopilot]
+    mission = backend_mission(
+        backend, failsafe={"actions": {"pose_stale": action}, "max_setpoint_loss_s": loss}
+    )
+    mock = {"params": {"COM_OF_LOSS_T": loss}} if autopilot == "px4" else None
     action_mode = {"land": {"px4": "AUTO.LAND"}, "hold": HOLD}[action][autopilot]
-    async with flight(autopilot, mission=mission) as (vehicle, daemon):
+    async with flight(autopilot, mission=mission, mock=mock) as (vehicle, daemon):
         await until(lambda: daemon.memory.state == State.NAVIGATING, 30.0, "navigating")
         vehicle.blackout(2.0)
         cut = time.monotonic()
