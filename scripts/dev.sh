@@ -39,13 +39,26 @@ case "$cmd" in
   test)
     .venv/bin/ruff check .
     .venv/bin/mypy
-    set +e
-    .venv/bin/pytest "$@"
-    rc=$?
-    set -e
     # pytest exits 5 when it collected no test: that must fail, not pass silently.
-    if [ "$rc" -eq 5 ]; then echo "dev.sh: pytest collected no tests" >&2; exit 1; fi
-    exit "$rc" ;;
+    check() { if [ "$1" -eq 5 ]; then echo "dev.sh: pytest collected no tests ($2)" >&2; return 1; fi; return "$1"; }
+    set +e
+    if [ "$#" -gt 0 ]; then
+      .venv/bin/pytest "$@"; check $? "pytest $*"; exit $?
+    fi
+    # The whole suite: the unit tests (CPU-bound, no real-time flights) run beside the
+    # real-time flights, which mostly wait on the clock; on 2 cores that saves their ~3 minutes.
+    # Their report is printed after the flights'.
+    unit_log=$(mktemp)
+    .venv/bin/pytest tests/unit -q >"$unit_log" 2>&1 &
+    unit_pid=$!
+    .venv/bin/pytest --ignore=tests/unit
+    check $? "tests outside tests/unit"; rest_rc=$?
+    wait "$unit_pid"
+    check $? "tests/unit"; unit_rc=$?
+    echo "---- tests/unit ----"; cat "$unit_log"; rm -f "$unit_log"
+    set -e
+    if [ "$rest_rc" -ne 0 ]; then exit "$rest_rc"; fi
+    exit "$unit_rc" ;;
   *)
     echo "usage: bash scripts/dev.sh demo|fleet|test [ARGS]" >&2; exit 2 ;;
 esac

@@ -22,8 +22,10 @@ pytestmark = pytest.mark.integration
 
 
 # Opt-in (`-m slow`): Section 4.1 is flown by default over Zenoh on both personalities
-# (test_daemon_tracks.py) and by the demo; experiment 2 on ArduPilot.
-SLOW_REPEATS = {("paper_sec41", "px4"), ("paper_sec41", "ardupilot"), ("paper_exp2", "px4")}
+# (test_daemon_tracks.py) and by the demo; experiment 2 on ArduPilot; experiment 1 on PX4 is
+# the scenario of most other flights (tests/integration/flying.py).
+SLOW_REPEATS = {("paper_sec41", "px4"), ("paper_sec41", "ardupilot"), ("paper_exp2", "px4"),
+                ("paper_exp1", "px4")}  # fmt: skip
 FLIGHTS = [
     pytest.param(s, a, marks=[pytest.mark.slow] if (s, a) in SLOW_REPEATS else [])
     for s in ("paper_sec41", "paper_exp1", "paper_exp2")

@@ -29,6 +29,9 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 pytestmark = pytest.mark.integration
 
 
+# Opt-in (suite time): the identifier on slow delayed plants is covered offline
+# (test_ident.py, test_sim_ident.py); the PX4-personality flight below flies it by default.
+@pytest.mark.slow
 def test_a_slow_vehicle_is_identified_in_flight_and_the_filter_flies_on_it(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:

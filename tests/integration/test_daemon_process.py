@@ -67,6 +67,9 @@ def speed(v: Any) -> float:
 
 # (autopilot, connection.backend): the MAVSDK backend flies PX4 only.
 BACKENDS = [("px4", "pymavlink"), ("ardupilot", "pymavlink"), ("px4", "mavsdk")]
+# SIGTERM through MAVSDK is opt-in (suite time); its SIGKILL and stall cases fly by default.
+SIGTERM_CASES = [("px4", "pymavlink"), ("ardupilot", "pymavlink"),
+                 pytest.param("px4", "mavsdk", marks=pytest.mark.slow)]  # fmt: skip
 
 
 def fly_until_moving(
@@ -89,7 +92,7 @@ def fly_until_moving(
     return proc
 
 
-@pytest.mark.parametrize(("vehicle", "backend"), BACKENDS, indirect=["vehicle"])
+@pytest.mark.parametrize(("vehicle", "backend"), SIGTERM_CASES, indirect=["vehicle"])
 def test_sigterm_commands_the_safe_action_exits_0_and_completes_the_log(
     vehicle: ThreadedMockVehicle, backend: str, tmp_path: Path
 ) -> None:

@@ -33,6 +33,13 @@ MAVSDK = {"connection": {"backend": "mavsdk"}}
 # (autopilot, backend): both autopilots on pymavlink, PX4 on MAVSDK. The MAVSDK duplicates of
 # the slower cases are opt-in (``-m slow``); reach, pilot override, SIGKILL and SIGTERM are not.
 BACKENDS = [("px4", "pymavlink"), ("ardupilot", "pymavlink"), ("px4", "mavsdk")]
+# Suite time: the pilot's override stays on both backends by default (the pilot outranks us);
+# ArduPilot's override is flown by default in test_daemon_failsafes.py (failsafe and arrived).
+SLOW = pytest.mark.slow
+WAIT_CASES = [("px4", "pymavlink"), pytest.param("ardupilot", "pymavlink", marks=SLOW),
+              pytest.param("px4", "mavsdk", marks=SLOW)]  # fmt: skip
+OVERRIDE_CASES = [("px4", "pymavlink"), pytest.param("ardupilot", "pymavlink", marks=SLOW),
+                  ("px4", "mavsdk")]  # fmt: skip
 
 
 def backend_mission(backend: str, **more: Any) -> dict[str, Any]:
@@ -45,7 +52,7 @@ def log_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-@pytest.mark.parametrize(("autopilot", "backend"), BACKENDS)
+@pytest.mark.parametrize(("autopilot", "backend"), WAIT_CASES)
 async def test_wait_engagement_moves_nothing_until_the_pilot_switches_then_flies(
     autopilot: str, backend: str
 ) -> None:
@@ -69,7 +76,7 @@ async def test_wait_engagement_moves_nothing_until_the_pilot_switches_then_flies
     assert report["collisions"] == []
 
 
-@pytest.mark.parametrize(("autopilot", "backend"), BACKENDS)
+@pytest.mark.parametrize(("autopilot", "backend"), OVERRIDE_CASES)
 async def test_pilot_override_stops_the_setpoints_within_one_tick_and_never_reengages(
     autopilot: str, backend: str, tmp_path: Path
 ) -> None:
@@ -110,7 +117,8 @@ async def test_pilot_override_stops_the_setpoints_within_one_tick_and_never_reen
     ("autopilot", "action", "backend"),
     [
         ("px4", "land", "pymavlink"),
-        ("ardupilot", "hold", "pymavlink"),
+        # ArduPilot's hold after a lost link is flown by default in test_daemon_failsafes.py.
+        pytest.param("ardupilot", "hold", "pymavlink", marks=pytest.mark.slow),
         pytest.param("px4", "land", "mavsdk", marks=pytest.mark.slow),
     ],
 )

@@ -122,6 +122,8 @@ async def test_mavsdk_connects_arms_takes_off_flies_offboard_ned_and_body_and_la
         assert report["counters"]["rx.SET_POSITION_TARGET_LOCAL_NED"] > 20  # MAVSDK's 20 Hz resend
 
 
+# Opt-in: the MAVSDK backend is PX4-only; pymavlink flies this personality by default.
+@pytest.mark.slow
 @pytest.mark.asyncio
 async def test_mavsdk_flies_the_ardupilot_personality_through_guided(
     udp_port: Callable[[], int],

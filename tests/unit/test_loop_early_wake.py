@@ -243,7 +243,10 @@ async def test_without_input_the_early_wake_loop_ticks_on_its_deadlines() -> Non
             stop.set()
 
     await asyncio.wait_for(loop.run(tick, stop), timeout=5.0)
-    assert [t.index for t in timings] == list(range(20))
+    # A loaded machine may miss a 5 ms deadline (the loop then skips it: the index jumps);
+    # what this checks is that no tick ever started early without a pose to wake it.
+    indices = [t.index for t in timings]
+    assert indices[0] == 0 and all(b > a for a, b in itertools.pairwise(indices))
     assert all(t.early_s == 0.0 for t in timings) and loop.stats.early == 0
 
 
