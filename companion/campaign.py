@@ -1,6 +1,6 @@
 """Seeded random safety campaigns: many scenarios, several laws, two plant models (pure).
 
-The scenario distribution is the one NOTES.md measured ("Measured under realistic limits"):
+The scenario distribution is the reference one of docs/paper.md §7:
 
     * goal at the NED origin with a random goal yaw; start 6-12 m away in a random azimuth and
       an elevation within +-20 degrees, random heading, from hover (zero velocity);

@@ -1,6 +1,6 @@
 """Frame transforms and angle wrapping: every sign flip of the project lives here.
 
-Frames (NED end to end, see the paper's model (1) and NOTES.md "Frames and conventions"):
+Frames (NED end to end, see the paper's model (1) and docs/paper.md §1):
 
 * **NED**: x North, y East, z Down; heading ``psi`` from North toward East; path pitch ``theta``
   nose-up positive, so ``z_dot = -v sin(theta)``.
@@ -66,7 +66,7 @@ def unwrap_near(angle_rad: float, reference_rad: float) -> float:
     """Return ``angle_rad + 2 k pi`` closest to ``reference_rad``.
 
     This keeps ``beta`` continuous along a flight: the paper's V1 (16) contains ``beta**2`` on
-    the domain ``beta in R``, so a wrap from +pi to -pi would be a jump of V1 (NOTES.md).
+    the domain ``beta in R``, so a wrap from +pi to -pi would be a jump of V1 (docs/paper.md §1).
 
     Args:
         angle_rad: An angle known modulo 2 pi (e.g. from ``atan2``).
@@ -162,7 +162,7 @@ def goal_frame_point(
 
     Returns:
         The points in the goal frame, same shape. For obstacle centres this is the paper's
-        ``(x_oi, y_oi, z_oi)`` ("obstacle minus goal", NOTES.md).
+        ``(x_oi, y_oi, z_oi)`` ("obstacle minus goal", docs/paper.md §1).
     """
     return goal_frame_vector(np.asarray(pos_ned_m, dtype=np.float64) - goal_pos_ned_m, goal_yaw_rad)
 
@@ -203,7 +203,7 @@ def goal_frame_from_cylindrical(rho_m: float, beta_rad: float, z_m: float) -> Fl
 def cylindrical_from_ned(
     pos_ned_m: FloatArray, yaw_rad: float, goal_pos_ned_m: FloatArray, goal_yaw_rad: float
 ) -> CylindricalPose:
-    """Cylindrical coordinates of an NED pose relative to a goal (NOTES.md conventions).
+    """Cylindrical coordinates of an NED pose relative to a goal (docs/paper.md §1).
 
     Args:
         pos_ned_m: Vehicle position, NED, shape (3,).

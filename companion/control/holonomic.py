@@ -3,7 +3,7 @@
 A multirotor can move in any direction whatever its heading, so the paper's cylindrical,
 nonholonomic construction (heading transient, rho -> 0 singularity, large yaw rates) is not
 needed. This law keeps the paper's Lyapunov function and its obstacle-velocity compensation
-(eq. 17) and applies them directly to the Cartesian position (see NOTES.md, "Gaps").
+(eq. 17) and applies them directly to the Cartesian position (docs/paper.md §5).
 
 State / inputs / outputs / parameters:
     memory:  `HolonomicMemory` - whether the vehicle is captured at the goal (hysteresis).

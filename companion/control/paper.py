@@ -8,13 +8,13 @@ memory:  `PaperMemory` -- the continuous (unwrapped) bearing beta, the path pitc
 inputs:  `VehicleState` (NED position, heading), `Obstacles` (NED centres, velocities, radii),
          `Goal` (NED position, goal yaw), tick length dt_s.
 outputs: `ControlOutput`: NED velocity v (cos theta cos psi, cos theta sin psi, -sin theta)
-         and yaw rate omega1 (= psi_dot, NOTES.md), plus `Diagnostics` (V1, h_i, alpha*,
+         and yaw rate omega1 (= psi_dot, docs/paper.md §1), plus `Diagnostics` (V1, h_i, alpha*,
          theta*, the guards/limits that acted, the phase).
 params:  `PaperParams` (gains of Section 4.1 and the practical handling) and `VehicleLimits`.
 
 The maths (true gradient, Hessian, exact feed-forward) is in `companion.control.paper_core`;
 the frames in `companion.frames`. This module adds what a real system needs and the paper
-leaves open (NOTES.md "Gaps"): capture at the goal, an obstacle zone covering the goal, the
+leaves open (docs/paper.md §5): capture at the goal, an obstacle zone covering the goal, the
 vehicle inside a zone, the heading transient, saturation and non-finite inputs.
 
 Phases reported in ``Diagnostics.phase``: ``navigate`` (the law), ``reengaged`` (the law, run
@@ -211,7 +211,7 @@ class PaperMemory:
 
     Attributes:
         beta_rad: Continuous (unwrapped) bearing beta; V1 contains beta^2 on beta in R, so a
-            wrap would be a jump of V1 (NOTES.md).
+            wrap would be a jump of V1 (docs/paper.md §1).
         theta_rad: Path pitch theta of model (1)/(2). The vehicle state has no path pitch (a
             multirotor's attitude is not its path angle), so the law integrates its own:
             theta += omega2 dt, starting at 0 (level, as from hover).
@@ -551,7 +551,7 @@ class PaperLaw:
 
         The nominal loop (21) flies at k_rho vbar whatever the heading error, so a vehicle
         facing away travels about a metre before it has turned, outside the safety argument
-        (NOTES.md). The alignment is the cosine of the 3D angle between (alpha, theta) and
+        (docs/paper.md §4). The alignment is the cosine of the 3D angle between (alpha, theta) and
         (alpha*, theta*); it reduces to cos(alpha~) when both pitches are 0.
         """
         mode = self.params.heading_mode

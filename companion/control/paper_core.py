@@ -1,11 +1,11 @@
-"""The mathematical core of the paper's law on the cylindrical model (2), with NOTES.md fixes.
+"""The mathematical core of the paper's law on the cylindrical model (2), corrected (docs/paper.md).
 
 State / inputs / outputs / parameters
 -------------------------------------
 state:   x1 = (rho, beta, z) -- goal-frame cylindrical position (beta continuous, unwrapped);
          x2 source (alpha, theta) -- heading error beta - psi' and path pitch.
 inputs:  m spherical obstacles in the goal frame: centre *minus goal* o_i = (x_oi, y_oi, z_oi),
-         velocity eta_oi = d(o_i)/dt, safety radius R_i (NOTES.md "Frames and conventions").
+         velocity eta_oi = d(o_i)/dt, safety radius R_i (docs/paper.md §1).
 outputs: V1 (16), h_i, alpha* (19), theta* (20), speed v (17)-(18), their exact time
          derivatives alpha*_dot, theta*_dot, and the rates omega1 (6) = psi_dot, omega2 (7).
 params:  c1, c2 (16), k_rho (17), k_alpha (6), k_theta (7), and the numerical guards
@@ -16,11 +16,11 @@ Definitions (checked against finite differences in tests/unit/test_paper_core.py
     h_i   = (rho cos b + x_oi)^2 + (rho sin b + y_oi)^2 + (z - z_oi)^2 - R_i^2       (Sec. 2.2)
     h_oi  = x_oi^2 + y_oi^2 + z_oi^2 - R_i^2         (the goal's own clearance)
     L_i   = ln(h_oi / h_i)
-    B     = 1/2 sum_i L_i^2                          (15), square OUTSIDE the log (NOTES.md)
+    B     = 1/2 sum_i L_i^2                          (15), square OUTSIDE the log (docs/paper.md §1)
     V1    = c1 (rho^2 + beta^2 + z^2) + c2 B         (16)
 
 With g_i = dh_i/dx1 = 2 (rho + a_i, rho b_i, z - z_oi), a_i = x_oi cos b + y_oi sin b,
-b_i = y_oi cos b - x_oi sin b, the TRUE gradient (NOT eq. (23), see NOTES.md item 2) is::
+b_i = y_oi cos b - x_oi sin b, the TRUE gradient (NOT eq. (23), docs/paper.md §2) is::
 
     zeta = dV1/dx1 = 2 c1 x1 - c2 sum_i (L_i / h_i) g_i
     d2V1/dx1^2     = 2 c1 I + c2 sum_i [ (1 + L_i) g_i g_i^T / h_i^2 - (L_i / h_i) d2h_i/dx1^2 ]
@@ -49,7 +49,7 @@ actually commanded: ``x1_dot = v (-cos a cos t, sin a cos t / rho, -sin t)``. v 
 zeta (17) but it multiplies x1_dot only: zeta_dot needs v's value, not its derivative, so v is
 computed first (and, in the practical variant, gated/clipped), then x1_dot, then zeta_dot. The
 same v enters the (v/rho) term of (6); with both consistent, alpha~_dot = -k_alpha alpha~ exactly
-(NOTES.md: the check that the feed-forward is right).
+(docs/paper.md §3: the check that the feed-forward is right).
 
 Two evaluation paths give the same numbers: a scalar pure-Python loop (small m: numpy's per-call
 overhead dominates) and a vectorised numpy path (large m); `field_at` picks by ``m``.
@@ -98,7 +98,7 @@ class CylState(NamedTuple):
 
 
 class GoalObstacles(NamedTuple):
-    """Obstacles in the goal frame, as the paper's h_i uses them (NOTES.md).
+    """Obstacles in the goal frame, as the paper's h_i uses them (docs/paper.md §1).
 
     Attributes:
         pos_m: Centre minus goal, goal frame, shape (m, 3).
@@ -554,7 +554,7 @@ def nominal(
             undefined: there the law demands no turn).
         k_rho: Speed gain of (17).
         descent_floor: Lower bound on |zeta^T f1| in the compensation term of (17); the paper's
-            term diverges as zeta^T f1 -> 0 (saddles near obstacles, NOTES.md).
+            term diverges as zeta^T f1 -> 0 (saddles near obstacles, docs/paper.md §4).
         rho_floor_m: Lower bound on rho in the 1/rho of f1.
     """
     zr, zb, zz = field.zeta_rho, field.zeta_beta, field.zeta_z
@@ -615,7 +615,7 @@ def star_rates(
     rho = state.rho_m
     inv_rho = 1.0 / (rho if rho >= rho_floor_m else rho_floor_m)
     ct = math.cos(state.theta_rad)
-    # x1_dot from model (2) with NOTES.md's corrected sign of (2b).
+    # x1_dot from model (2) with the corrected sign of (2b) (docs/paper.md §2).
     xr = -speed_m_s * math.cos(state.alpha_rad) * ct
     xb = speed_m_s * math.sin(state.alpha_rad) * ct * inv_rho
     xz = -speed_m_s * math.sin(state.theta_rad)
@@ -695,7 +695,7 @@ def backstep_rates(
     beta_dot = speed_m_s * math.sin(alpha) * ct * inv_rho
     xz = -speed_m_s * math.sin(theta)
     a_dot, t_dot = _star_rates_along(field, xr, beta_dot, xz)
-    # Wrap the errors (NOTES.md): they are angles, the correction is the shortest turn.
+    # Wrap the errors (docs/paper.md §1): they are angles, the correction is the shortest turn.
     alpha_tilde = wrap_pi(alpha - nom.alpha_star_rad)
     theta_tilde = wrap_pi(theta - nom.theta_star_rad)
     omega1 = k_alpha * alpha_tilde + beta_dot - a_dot  # (6)

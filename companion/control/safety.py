@@ -3,7 +3,8 @@
 Why: a kinematic law (any velocity command is met instantly) flown on a real autopilot, whose
 velocity follows the setpoint with a time constant of ~0.4 s and bounded acceleration, keeps full
 speed until the log barrier dominates (0.1-0.3 m from the zone) and then cannot turn in time
-(858/2000 collisions for the bare holonomic law in NOTES.md). This filter accounts for the lag.
+(858/2000 collisions for the bare holonomic law, docs/paper.md §7). This filter accounts for
+the lag.
 
 State / inputs / outputs / parameters:
     memory:  the inner law's memory, passed through unchanged (the filter itself is stateless).
@@ -21,7 +22,7 @@ which is the half-space  n.u >= b,  b = n.vel - tau (|w|^2 + (g1 + g2) n.w + g1 
 The half-spaces are met by cyclic projection (each violated one in turn moves u the shortest way
 onto its boundary; a few sweeps), then the speed is clipped. The CBF keeps psi1 >= 0 and hence
 h >= 0 for the modelled plant; it is an empirical result on one scenario distribution (0/2000 in
-NOTES.md), not a proof for the saturated plant.
+docs/paper.md §7), not a proof for the saturated plant.
 
 The rows, the projection and the clips are `companion.control.kernel`'s: `DefaultLaw` runs them
 inside the kernel after the holonomic law (one call per tick); `SafetyFilter` runs the same

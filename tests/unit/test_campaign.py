@@ -1,9 +1,9 @@
 """Seeded safety campaign: the scenario distribution, and the default law's safety record.
 
-The campaign tests fly 200 seeded random scenarios (NOTES.md's distribution) and assert on what
-the simulated vehicle did. Every scenario is reachable by construction (static zones are kept
-0.5 m off the goal; moving zones sweep over the goal only part of the time and the 45 s budget
-is 5x the median flight), so the default must reach all of them.
+The campaign tests fly 200 seeded random scenarios (the distribution of docs/paper.md §7) and
+assert on what the simulated vehicle did. Every scenario is reachable by construction (static
+zones are kept 0.5 m off the goal; moving zones sweep over the goal only part of the time and the
+45 s budget is 5x the median flight), so the default must reach all of them.
 """
 
 from __future__ import annotations

@@ -120,7 +120,7 @@ def test_ned_velocity_follows_model_1_signs() -> None:
 
 def test_model_2_matches_model_1_kinematics() -> None:
     # Moving along model (1) for a short time changes (rho, beta, z) as model (2) says,
-    # with NOTES.md's corrected sign of (2b): beta_dot = +(v/rho) sin(alpha) cos(theta).
+    # with the corrected sign of (2b) (docs/paper.md §2): beta_dot = +(v/rho) sin(alpha) cos(theta).
     goal, gyaw = np.array((1.0, 2.0, -3.0)), 0.7
     p, yaw, theta, v, dt = np.array((-2.0, 5.0, -1.0)), 2.0, 0.3, 1.5, 1e-6
     c0 = frames.cylindrical_from_ned(p, yaw, goal, gyaw)

@@ -24,7 +24,7 @@ GAINS = pc.LawGains()
 
 
 def model_2(y: np.ndarray, speed: float, omega1: float, omega2: float) -> np.ndarray:
-    """Model (2), NOTES.md's sign of (2b): state (rho, beta, z, alpha, theta)."""
+    """Model (2), corrected (2b) (docs/paper.md §2): state (rho, beta, z, alpha, theta)."""
     rho, _, _, alpha, theta = y
     ct = math.cos(theta)
     beta_dot = speed * math.sin(alpha) * ct / rho
@@ -158,7 +158,7 @@ def test_without_obstacles_the_loop_is_the_normalised_gradient_flow_21() -> None
     np.testing.assert_allclose(z / rho, z[0] / rho[0], rtol=1e-7)
     np.testing.assert_allclose(beta, beta[0] * np.exp(1 / rho[0] - 1 / rho), rtol=1e-5, atol=1e-9)
     assert rho[-1] < 0.5 * rho[0]
-    # theta follows theta* -> elevation of the approach (NOTES.md), not 0.
+    # theta follows theta* -> elevation of the approach (docs/paper.md §4), not 0.
     np.testing.assert_allclose(
         ys[-1, 4], math.atan2(z[-1], math.hypot(rho[-1], beta[-1])), atol=1e-7
     )

@@ -68,8 +68,8 @@ def test_zeta_is_the_true_gradient_of_v1(seed: int) -> None:
 
 
 def test_paper_eq_23_is_not_the_gradient() -> None:
-    # NOTES.md item 2: the literal (23) has c1 x instead of 2 c1 x and flipped obstacle signs in
-    # the beta and z rows. Guard against anyone "fixing" the code back to it.
+    # docs/paper.md §2 item 2: the literal (23) has c1 x instead of 2 c1 x and flipped obstacle
+    # signs in the beta and z rows. Guard against anyone "fixing" the code back to it.
     state, obs = random_case(np.random.default_rng(99), m=2)
     rho, beta, z = state.rho_m, state.beta_rad, state.z_m
     d = pc.v1_derivatives(rho, beta, z, obs.pos_m, obs.radius_m, c1=C1, c2=C2)

@@ -55,7 +55,7 @@ def test_exact_step_is_the_core_law_seen_through_the_goal_frame() -> None:
     assert d.v1 == pytest.approx(ev.field.v1)
     assert d.alpha_star_rad == pytest.approx(ev.nominal.alpha_star_rad)
     assert d.theta_star_rad == pytest.approx(ev.nominal.theta_star_rad)
-    # h_i in NED equals the cylindrical h_i (NOTES.md: obstacle-minus-goal coordinates).
+    # h_i in NED equals the cylindrical h_i (docs/paper.md §1: obstacle-minus-goal coordinates).
     expected_h = np.sum((s.pos_ned_m - OBS.pos_ned_m) ** 2, axis=1) - OBS.radius_m**2
     np.testing.assert_allclose(d.h, expected_h, rtol=1e-12)
     assert d.limits_active == frozenset()
@@ -128,7 +128,7 @@ def test_section_4_1_like_flight_reaches_the_goal_without_contact(variant: str) 
 
 
 def test_limited_variant_clips_and_names_the_limits() -> None:
-    # Close to a moving obstacle the exact law asks for large speed and rates (NOTES.md).
+    # Close to a moving obstacle the exact law asks for large speed and rates (docs/paper.md §4).
     o = obstacles((0.0, -3.0, -3.0, 0.0, 0.5, 0.0, 0.5))
     s = state_at(0.0, -3.7, -3.0, yaw=0.3)
     goal = Goal(np.array((0.0, 3.0, -3.0)))
