@@ -27,6 +27,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.geodesy import frame_of_autopilot
+from companion.ratelimit import RateLimitedLogger
 from sitl_mock import streams, wire
 from sitl_mock.config import MockConfig
 from sitl_mock.dynamics import BodyState, Demand, step
@@ -53,26 +54,6 @@ _RADIO_STATUS = 109
 # 2015-01-01T00:00:00Z, the MAVLink signing epoch.
 _SIGNING_EPOCH_S = 1420070400
 _MAV_COMP_ID_AUTOPILOT = 1
-
-
-class _RateLimitedLog:
-    """Log a warning per key at most once per period, counting what was suppressed."""
-
-    def __init__(self, period_s: float = 5.0) -> None:
-        self._period_s = period_s
-        self._last: dict[str, float] = {}
-        self._suppressed: Counter[str] = Counter()
-
-    def warning(self, key: str, fmt: str, *args: object) -> None:
-        now = time.monotonic()
-        last = self._last.get(key)
-        if last is not None and now - last < self._period_s:
-            self._suppressed[key] += 1
-            return
-        self._last[key] = now
-        skipped = self._suppressed.pop(key, 0)
-        suffix = f" ({skipped} similar suppressed)" if skipped else ""
-        logger.warning(fmt + suffix, *args)
 
 
 class MockVehicle:
@@ -160,7 +141,7 @@ class MockVehicle:
             self._rx_faults,
             lambda: self._now_s,
         )
-        self._log = _RateLimitedLog()
+        self._log = RateLimitedLogger(logger, 5.0)
         self._physics_task: asyncio.Task[None] | None = None
         self._waiters: list[tuple[Callable[[MockVehicle], bool], asyncio.Future[None]]] = []
         self._param_queue: list[int] = []
@@ -597,11 +578,11 @@ class MockVehicle:
             reason = str(getattr(msg, "reason", ""))
             key = "bad_signature" if "signature" in reason.lower() else "bad_data"
             self.counters[key] += 1
-            self._log.warning(key, "dropped bad input from %s: %s", peer, reason)
+            self._log.warning_for(key, "dropped bad input from %s: %s", peer, reason)
             return
         if mtype.startswith("UNKNOWN"):
             self.counters["unknown"] += 1
-            self._log.warning("unknown", "dropped unknown message %s from %s", mtype, peer)
+            self._log.warning_for("unknown", "dropped unknown message %s from %s", mtype, peer)
             return
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         if src_sys == self.config.system_id and src_comp == _MAV_COMP_ID_AUTOPILOT:
@@ -618,7 +599,7 @@ class MockVehicle:
         if self.counters[key] == 0:
             logger.exception("%s", what)
         else:
-            self._log.warning(key, "%s (again)", what)
+            self._log.warning_for(key, "%s (again)", what)
         self.counters[key] += 1
 
     def _for_us(self, msg: Any, *, component: bool = True) -> bool:
@@ -631,7 +612,7 @@ class MockVehicle:
 
     def _bad_field(self, what: str, peer_sys: int) -> None:
         self.counters["bad_fields"] += 1
-        self._log.warning(
+        self._log.warning_for(
             "bad_fields", "dropped %s from system %d: field out of range or NaN", what, peer_sys
         )
 
