@@ -41,7 +41,6 @@ from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.holonomic import HolonomicMemory
 from companion.control.safety import filter_tau_s, set_filter_tau
 from companion.daemon.geometry import (
-    Geodetic,
     Geofence,
     closest_clearance,
     ned_from_geodetic,
@@ -448,8 +447,10 @@ class Daemon:
             assert g.lat_deg is not None and g.lon_deg is not None and g.alt_amsl_m is not None
             # In the autopilot's own projection: the frame of the LOCAL_POSITION_NED we fly on.
             pos = ned_from_geodetic(
-                Geodetic(g.lat_deg, g.lon_deg, g.alt_amsl_m),
-                Geodetic(est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m),
+                g.lat_deg,
+                g.lon_deg,
+                g.alt_amsl_m,
+                GeoOrigin(est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m),
                 frame_of_autopilot(self.vehicle.autopilot),
             )
             goals.append(Goal(pos, yaw))

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
@@ -12,23 +11,16 @@ from companion.geodesy import GeoOrigin, LocalFrame, to_local_ned
 from companion.types import FloatArray, Obstacles, vec3
 
 
-class Geodetic(NamedTuple):
-    """A WGS-84 point: latitude and longitude in degrees, altitude above mean sea level in m."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-
-
-def ned_from_geodetic(point: Geodetic, origin: Geodetic, frame: LocalFrame) -> FloatArray:
-    """Local NED offset of a geodetic ``point`` from ``origin`` in the autopilot's ``frame``.
+def ned_from_geodetic(
+    lat_deg: float, lon_deg: float, alt_amsl_m: float, origin: GeoOrigin, frame: LocalFrame
+) -> FloatArray:
+    """Local NED offset of a geodetic point from ``origin`` in the autopilot's ``frame``.
 
     The pose the daemon flies on is the autopilot's LOCAL_POSITION_NED, so a goal must be
     mapped with that autopilot's own projection (`companion.geodesy`): any other is off by
     ~0.1 % of the distance from the origin (11 cm at 100 m).
     """
-    geo_origin = GeoOrigin(origin.lat_deg, origin.lon_deg, origin.alt_amsl_m)
-    return vec3(*to_local_ned(point.lat_deg, point.lon_deg, point.alt_amsl_m, geo_origin, frame))
+    return vec3(*to_local_ned(lat_deg, lon_deg, alt_amsl_m, origin, frame))
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,14 +13,13 @@ from companion.control.base import VehicleLimits
 from companion.daemon.geometry import (
     BoxFence,
     CylinderFence,
-    Geodetic,
     closest_clearance,
     ned_from_geodetic,
     zone_containing,
 )
 from companion.daemon.obstacles import ScriptedSource
 from companion.errors import ConfigError
-from companion.geodesy import LocalFrame
+from companion.geodesy import GeoOrigin, LocalFrame
 from companion.scenario import Linear, ScriptedObstacle, Static
 from companion.types import Obstacles, vec3
 
@@ -107,11 +106,12 @@ def test_a_mission_needs_goals_or_a_scenario() -> None:
 def test_geodetic_goal_converts_with_the_origin_in_the_autopilots_frame(
     frame: LocalFrame, m_per_deg: float
 ) -> None:
-    origin = Geodetic(47.397742, 8.545594, 488.0)
-    np.testing.assert_allclose(ned_from_geodetic(origin, origin, frame), [0, 0, 0], atol=1e-9)
-    north = ned_from_geodetic(Geodetic(47.397742 + 1e-4, 8.545594, 490.0), origin, frame)
+    origin = GeoOrigin(47.397742, 8.545594, 488.0)
+    at_origin = ned_from_geodetic(47.397742, 8.545594, 488.0, origin, frame)
+    np.testing.assert_allclose(at_origin, [0, 0, 0], atol=1e-9)
+    north = ned_from_geodetic(47.397742 + 1e-4, 8.545594, 490.0, origin, frame)
     np.testing.assert_allclose(north, [m_per_deg * 1e-4, 0.0, -2.0], atol=1e-3)
-    east = ned_from_geodetic(Geodetic(47.397742, 8.545594 + 1e-4, 488.0), origin, frame)
+    east = ned_from_geodetic(47.397742, 8.545594 + 1e-4, 488.0, origin, frame)
     expected = m_per_deg * 1e-4 * math.cos(math.radians(47.397742))
     assert east[1] == pytest.approx(expected, abs=1e-3)
 
