@@ -24,11 +24,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from companion import frames
+from companion.frames import wrap_pi
 from companion.types import FloatArray
-
-#: The project's one angle wrap, to (-pi, pi] (frames is pure: no companion I/O here).
-wrap_pi = frames.wrap_pi
 
 
 @dataclass(frozen=True, slots=True)

@@ -60,9 +60,10 @@ from typing import Literal
 
 import numpy as np
 
+from companion.frames import wrap_pi
 from companion.types import FloatArray, vec3
 from sitl_mock import rc
-from sitl_mock.dynamics import BodyState, Demand, clip_norm, wrap_pi
+from sitl_mock.dynamics import BodyState, Demand, clip_norm
 from sitl_mock.params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamStore
 
 
