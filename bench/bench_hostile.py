@@ -35,8 +35,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from companion.app import Daemon  # noqa: E402
-from companion.cli.demo import MockProcess, demo_mission, zenoh_demo_setup  # noqa: E402
 from companion.daemon.machine import State  # noqa: E402
+from companion.harness.flight import demo_mission  # noqa: E402
+from companion.harness.mock import MockProcess, zenoh_demo_setup  # noqa: E402
 
 SCENARIO = ROOT / "configs" / "fleet_circle.yaml"
 

@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from companion.app import Daemon, mission_limits
-from companion.cli.demo import demo_mission, mock_config
+from companion.harness.flight import demo_mission
+from companion.harness.mock import mock_config
 from sitl_mock.threaded import ThreadedMockVehicle
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

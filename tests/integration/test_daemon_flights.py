@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli.demo import run_demo
+from companion.harness.flight import run_demo
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -18,9 +18,10 @@ import pytest
 import yaml
 
 from companion.app import Daemon
-from companion.cli.demo import demo_mission, mock_config
 from companion.daemon.machine import State
 from companion.geodesy import GeoOrigin, frame_of_autopilot, from_local_ned
+from companion.harness.flight import demo_mission
+from companion.harness.mock import mock_config
 from sitl_mock.threaded import ThreadedMockVehicle
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import yaml
 
-from companion.cli.demo import run_demo
 from companion.config.scenario import load_scenario
+from companion.harness.flight import run_demo
 from companion.sim import simulate
 from companion.types import VehicleState, vec3
 

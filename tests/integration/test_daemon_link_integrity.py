@@ -20,8 +20,9 @@ from flying import flight, setpoints_received, until
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.app import Daemon
-from companion.cli.demo import demo_mission, mock_config
 from companion.daemon.machine import State
+from companion.harness.flight import demo_mission
+from companion.harness.mock import mock_config
 from sitl_mock.faults import FaultConfig
 from sitl_mock.testing import MavClient, free_udp_port
 from sitl_mock.threaded import ThreadedMockVehicle

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
-from companion.cli.demo import mock_config
+from companion.harness.mock import mock_config
 from sitl_mock import ThreadedMockVehicle
 from sitl_mock.testing import free_tcp_port, free_udp_port
 

@@ -34,9 +34,10 @@ import track_fuzz
 import zenoh
 
 from companion.app import Daemon
-from companion.cli.demo import demo_mission, free_tcp_port, mock_config, run_demo
 from companion.config.tracks import ZenohConfig
 from companion.daemon.machine import State
+from companion.harness.flight import demo_mission, run_demo
+from companion.harness.mock import free_tcp_port, mock_config
 from companion.tracks.codec import encode_track
 from companion.tracks.keys import KeySpace
 from companion.tracks.schema import LocalNed, Reject, Track

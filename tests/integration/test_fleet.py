@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli.demo import FleetResult, run_fleet
+from companion.harness.fleet import FleetResult, run_fleet
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

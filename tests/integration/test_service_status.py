@@ -24,7 +24,7 @@ import pytest
 import yaml
 from flying import flight, until
 
-from companion.cli.demo import free_tcp_port, mock_config
+from companion.harness.mock import free_tcp_port, mock_config
 from sitl_mock import ThreadedMockVehicle
 
 ROOT = Path(__file__).resolve().parents[2]

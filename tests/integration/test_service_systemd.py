@@ -26,8 +26,8 @@ import pytest
 import yaml
 from flying import flight, until
 
-from companion.cli.demo import mock_config
 from companion.daemon.obstacles import ObstacleSnapshot
+from companion.harness.mock import mock_config
 from companion.service.sdnotify import Notifier
 from companion.types import Obstacles
 from sitl_mock import ThreadedMockVehicle

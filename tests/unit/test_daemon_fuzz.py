@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.app import Daemon
-from companion.cli.demo import demo_mission
 from companion.daemon.machine import State
+from companion.harness.flight import demo_mission
 from companion.loop import TickTiming
 from companion.mavlink.events import MAX_POSITION_M, MAX_SPEED_M_S
 from companion.mavlink.url import parse_url

@@ -8,8 +8,9 @@ from typing import Any
 
 import pytest
 
-from companion.cli.demo import fleet_scenarios, min_pairwise_separation
 from companion.config.scenario import load_scenario
+from companion.harness.fleet import fleet_scenarios
+from companion.harness.separation import min_pairwise_separation
 
 ROOT = Path(__file__).resolve().parents[2]
 

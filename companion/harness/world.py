@@ -181,7 +181,7 @@ class RouterProcess(_Helper):
     """
 
     def __init__(self, config_file: Path, log_path: Path, *, max_s: float) -> None:
-        argv = ["-m", "companion.cli.fleet_world", "--router", str(config_file),
+        argv = ["-m", "companion.harness.world", "--router", str(config_file),
                 "--max-s", f"{max_s:.0f}"]  # fmt: skip
         super().__init__(argv, log_path, "the fleet's zenoh router", LinkError)
 
@@ -191,13 +191,13 @@ class RouterProcess(_Helper):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m companion.cli.fleet_world --router FILE``: run a router until SIGTERM."""
+    """``python -m companion.harness.world --router FILE``: run a router until SIGTERM."""
     import argparse
     import threading
 
     import zenoh
 
-    p = argparse.ArgumentParser(prog="python -m companion.cli.fleet_world")
+    p = argparse.ArgumentParser(prog="python -m companion.harness.world")
     p.add_argument("--router", type=Path, required=True, help="the router's Zenoh config")
     p.add_argument("--max-s", type=float, default=3600.0, help="stop after this long anyway")
     args = p.parse_args(argv)
