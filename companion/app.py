@@ -69,14 +69,7 @@ from companion.estimate import Estimate
 from companion.flightlog import FlightLog, TickRecord
 from companion.flights import FlightRecorder
 from companion.geodesy import GeoOrigin, frame_of_autopilot
-from companion.loop import (
-    LATE_POSE_WAIT_FRACTION,
-    EarlyWake,
-    FixedRateLoop,
-    PhaseLock,
-    PhaseLockParams,
-    TickTiming,
-)
+from companion.loop import FixedRateLoop
 from companion.mavlink.link import Backoff
 from companion.mavlink.signing import (
     SigningError,
@@ -90,6 +83,13 @@ from companion.scenario import ScriptedObstacle
 from companion.service.sdnotify import Notifier
 from companion.service.status import StatusServer
 from companion.service.systemd import ServiceNotify, status_text
+from companion.timing import (
+    LATE_POSE_WAIT_FRACTION,
+    EarlyWake,
+    PhaseLock,
+    PhaseLockParams,
+    TickTiming,
+)
 from companion.tracks.zenoh_io import TelemetryValue, TrackLayer, open_track_layer
 from companion.types import (
     ControlOutput,

@@ -29,11 +29,11 @@ from companion.daemon.geometry import BoxFence, CylinderFence
 from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
 from companion.ident import IdentParams, ResponseModel
-from companion.loop import MAX_EARLY_FRACTION
 from companion.mavlink.ardupilot import ARDUPILOT
 from companion.mavlink.autopilot import Flavour, check_safe_mode
 from companion.mavlink.px4 import PX4
 from companion.mavlink.url import LinkUrl, parse_url
+from companion.timing import MAX_EARLY_FRACTION
 
 SafeAction = Literal["hold", "land", "rtl"]
 ObstaclesFrom = Literal["scripted", "tracks", "both"]

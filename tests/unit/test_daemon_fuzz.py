@@ -20,10 +20,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from companion.app import Daemon
 from companion.daemon.machine import State
 from companion.harness.flight import demo_mission
-from companion.loop import TickTiming
 from companion.mavlink.events import MAX_POSITION_M, MAX_SPEED_M_S
 from companion.mavlink.url import parse_url
 from companion.mavlink.vehicle import MavlinkVehicle
+from companion.timing import TickTiming
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 ADDRS = (("127.0.0.1", 14580), ("127.0.0.1", 40000))

@@ -13,7 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.config.mission import ControlConfig
-from companion.loop import DeadlineSchedule, FixedRateLoop, PhaseLock, PhaseLockParams, TickTiming
+from companion.loop import FixedRateLoop
+from companion.timing import DeadlineSchedule, PhaseLock, PhaseLockParams, TickTiming
 
 
 def test_deadlines_are_absolute_so_lateness_does_not_accumulate() -> None:

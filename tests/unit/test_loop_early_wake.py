@@ -16,12 +16,12 @@ from hypothesis import strategies as st
 from companion.config.mission import ControlConfig, mission_from_dict
 from companion.errors import ConfigError
 from companion.estimate import Estimate
-from companion.loop import (
+from companion.loop import FixedRateLoop
+from companion.timing import (
     LATE_POSE_WAIT_FRACTION,
     MAX_EARLY_FRACTION,
     DeadlineSchedule,
     EarlyWake,
-    FixedRateLoop,
     PhaseLock,
     PhaseLockParams,
     TickTiming,

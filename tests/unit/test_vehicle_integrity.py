@@ -16,10 +16,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from companion.app import Daemon
 from companion.daemon.machine import RequestStreams, State
 from companion.harness.flight import demo_mission
-from companion.loop import TickTiming
 from companion.mavlink.link import Backoff
 from companion.mavlink.url import parse_url
 from companion.mavlink.vehicle import MavlinkVehicle
+from companion.timing import TickTiming
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 OFFBOARD = 0x60000
