@@ -40,12 +40,6 @@ from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.holonomic import HolonomicMemory
 from companion.control.safety import filter_tau_s, set_filter_tau
-from companion.daemon.geometry import (
-    Geofence,
-    closest_clearance,
-    ned_from_geodetic,
-    zone_containing,
-)
 from companion.daemon.limits import limit_command
 from companion.daemon.machine import (
     Machine,
@@ -57,7 +51,6 @@ from companion.daemon.machine import (
 )
 from companion.daemon.obstacles import (
     CombinedSource,
-    ObstacleSnapshot,
     ObstacleSource,
     ScriptedSource,
     UnavailableSource,
@@ -69,6 +62,12 @@ from companion.estimate import Estimate
 from companion.flightlog import FlightLog, TickRecord
 from companion.flights import FlightRecorder
 from companion.geodesy import GeoOrigin, frame_of_autopilot
+from companion.geometry import (
+    Geofence,
+    closest_clearance,
+    ned_from_geodetic,
+    zone_containing,
+)
 from companion.loop import FixedRateLoop
 from companion.mavlink.link import Backoff
 from companion.mavlink.signing import (
@@ -96,6 +95,7 @@ from companion.types import (
     FloatArray,
     Goal,
     Obstacles,
+    ObstacleSnapshot,
     VehicleState,
     VelocityCommand,
     vec3,

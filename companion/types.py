@@ -120,3 +120,18 @@ class ControlOutput:
 
     command: VelocityCommand
     diagnostics: Diagnostics
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleSnapshot:
+    """Obstacles at one instant.
+
+    Attributes:
+        obstacles: Positions, velocities and radii (NED, SI).
+        fresh: False if the source's data is too old to trust (a failsafe input).
+        scenario_t_s: The scripted clock at this instant (nan for live sources).
+    """
+
+    obstacles: Obstacles
+    fresh: bool = True
+    scenario_t_s: float = float("nan")

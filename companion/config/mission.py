@@ -25,9 +25,9 @@ from companion.config.service import FlightLogsConfig, LogConfig
 from companion.config.tracks import TracksConfig, ZenohConfig
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.keepin import KeepIn
-from companion.daemon.geometry import BoxFence, CylinderFence
 from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
+from companion.geometry import BoxFence, CylinderFence
 from companion.ident import IdentParams, ResponseModel
 from companion.mavlink.ardupilot import ARDUPILOT
 from companion.mavlink.autopilot import Flavour, check_safe_mode

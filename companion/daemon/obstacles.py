@@ -12,28 +12,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from companion.scenario import ScriptedObstacle, obstacles_at
-from companion.types import Obstacles
-
-
-@dataclass(frozen=True, slots=True)
-class ObstacleSnapshot:
-    """Obstacles at one instant.
-
-    Attributes:
-        obstacles: Positions, velocities and radii (NED, SI).
-        fresh: False if the source's data is too old to trust (a failsafe input).
-        scenario_t_s: The scripted clock at this instant (nan for live sources).
-    """
-
-    obstacles: Obstacles
-    fresh: bool = True
-    scenario_t_s: float = math.nan
+from companion.types import Obstacles, ObstacleSnapshot
 
 
 class ObstacleSource(Protocol):

@@ -11,9 +11,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 
-from companion.daemon.obstacles import ObstacleSnapshot
 from companion.tracks.table import TrackTable
-from companion.types import Obstacles
+from companion.types import Obstacles, ObstacleSnapshot
 
 __all__ = ["TrackSource"]
 

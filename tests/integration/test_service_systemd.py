@@ -26,10 +26,9 @@ import pytest
 import yaml
 from flying import flight, until
 
-from companion.daemon.obstacles import ObstacleSnapshot
 from companion.harness.mock import mock_config
 from companion.service.sdnotify import Notifier
-from companion.types import Obstacles
+from companion.types import Obstacles, ObstacleSnapshot
 from sitl_mock import ThreadedMockVehicle
 from sitl_mock.testing import free_udp_port
 

@@ -10,16 +10,16 @@ import pytest
 
 from companion.config.mission import load_mission, mission_from_dict
 from companion.control.base import VehicleLimits
-from companion.daemon.geometry import (
+from companion.daemon.obstacles import ScriptedSource
+from companion.errors import ConfigError
+from companion.geodesy import GeoOrigin, LocalFrame
+from companion.geometry import (
     BoxFence,
     CylinderFence,
     closest_clearance,
     ned_from_geodetic,
     zone_containing,
 )
-from companion.daemon.obstacles import ScriptedSource
-from companion.errors import ConfigError
-from companion.geodesy import GeoOrigin, LocalFrame
 from companion.scenario import Linear, ScriptedObstacle, Static
 from companion.types import Obstacles, vec3
 
