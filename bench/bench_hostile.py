@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from companion.app import Daemon  # noqa: E402
-from companion.daemon.machine import State  # noqa: E402
+from companion.commands import State  # noqa: E402
 from companion.harness.flight import demo_mission  # noqa: E402
 from companion.harness.mock import MockProcess, zenoh_demo_setup  # noqa: E402
 

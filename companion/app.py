@@ -35,20 +35,14 @@ from typing import Any
 
 import numpy as np
 
+from companion.commands import State
 from companion.config.mission import Mission
 from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.holonomic import HolonomicMemory
 from companion.control.safety import filter_tau_s, set_filter_tau
 from companion.daemon.limits import limit_command
-from companion.daemon.machine import (
-    Machine,
-    MachineParams,
-    Memory,
-    Observation,
-    Setpoint,
-    State,
-)
+from companion.daemon.machine import Machine, MachineParams, Memory, Observation, Setpoint
 from companion.daemon.obstacles import (
     CombinedSource,
     ObstacleSource,

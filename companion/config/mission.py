@@ -18,6 +18,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from companion.commands import FailsafeActions, SafeAction
 from companion.config import Strict, read_yaml, validate
 from companion.config.controller import ControllerConfig
 from companion.config.scenario import LimitsConfig, ObstacleConfig, ScenarioConfig, load_scenario
@@ -25,7 +26,6 @@ from companion.config.service import FlightLogsConfig, LogConfig
 from companion.config.tracks import TracksConfig, ZenohConfig
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.keepin import KeepIn
-from companion.daemon.machine import FailsafeActions
 from companion.errors import ConfigError
 from companion.geometry import BoxFence, CylinderFence
 from companion.ident import IdentParams, ResponseModel
@@ -35,7 +35,6 @@ from companion.mavlink.px4 import PX4
 from companion.mavlink.url import LinkUrl, parse_url
 from companion.timing import MAX_EARLY_FRACTION
 
-SafeAction = Literal["hold", "land", "rtl"]
 ObstaclesFrom = Literal["scripted", "tracks", "both"]
 Backend = Literal["pymavlink", "mavsdk"]
 PositiveFloat = Annotated[float, Field(gt=0)]

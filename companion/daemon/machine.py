@@ -42,22 +42,18 @@ from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Literal
 
-SafeAction = Literal["hold", "land", "rtl"]
+from companion.commands import (
+    Action,
+    Arm,
+    FailsafeActions,
+    RequestStreams,
+    SafeAction,
+    SetMode,
+    State,
+    Takeoff,
+)
+
 Engagement = Literal["wait", "auto"]
-
-
-class State(StrEnum):
-    """Daemon states, logged by value."""
-
-    CONNECTING = "connecting"
-    WAITING_FOR_POSITION = "waiting_for_position"
-    READY = "ready"
-    ENGAGING = "engaging"
-    NAVIGATING = "navigating"
-    ARRIVED = "arrived"
-    HOLDING = "holding"
-    FAILSAFE = "failsafe"
-    YIELDED = "yielded"
 
 
 class Step(StrEnum):
@@ -78,45 +74,16 @@ class Setpoint(StrEnum):
     CLIMB = "climb"
 
 
-@dataclass(frozen=True, slots=True)
-class SetMode:
-    """Command the autopilot into the guided mode or a safe action's mode."""
-
-    target: Literal["guided", "hold", "land", "rtl"]
 
 
-@dataclass(frozen=True, slots=True)
-class Arm:
-    """Arm the vehicle."""
 
 
-@dataclass(frozen=True, slots=True)
-class Takeoff:
-    """MAV_CMD_NAV_TAKEOFF to ``height_m`` above home."""
-
-    height_m: float
 
 
-@dataclass(frozen=True, slots=True)
-class RequestStreams:
-    """Ask the autopilot for the pose, attitude and status streams."""
 
 
-Action = SetMode | Arm | Takeoff | RequestStreams
 
 
-@dataclass(frozen=True, slots=True)
-class FailsafeActions:
-    """The safe action of each failsafe."""
-
-    pose_stale: SafeAction = "hold"
-    heartbeat_lost: SafeAction = "hold"
-    command_invalid: SafeAction = "hold"
-    safety_zone: SafeAction = "hold"
-    geofence: SafeAction = "rtl"
-    overrun: SafeAction = "hold"
-    obstacles_stale: SafeAction = "hold"
-    min_height: SafeAction = "hold"
 
 
 @dataclass(frozen=True, slots=True)

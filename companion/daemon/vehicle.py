@@ -17,7 +17,7 @@ import math
 from collections.abc import Callable, Mapping
 from typing import Protocol
 
-from companion.daemon.machine import Action, SafeAction, State
+from companion.commands import Action, SafeAction, State
 from companion.estimate import Estimate
 from companion.mavlink.autopilot import Flavour
 from companion.types import FloatArray, VelocityCommand

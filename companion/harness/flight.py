@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from companion.app import Daemon, DaemonReport, DaemonStatus
+from companion.commands import State
 from companion.config.mission import Mission, mission_from_dict
-from companion.daemon.machine import State
 from companion.harness.mock import MockProcess, zenoh_demo_setup
 
 __all__ = [

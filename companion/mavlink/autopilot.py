@@ -10,10 +10,10 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Literal
 
+from companion.commands import SafeAction
 from companion.errors import LinkError
 from companion.mavlink.events import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
 
-SafeAction = Literal["hold", "land", "rtl"]
 AutopilotName = Literal["px4", "ardupilot"]
 
 

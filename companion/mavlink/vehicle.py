@@ -26,15 +26,7 @@ from collections import Counter
 from collections.abc import Callable, Mapping
 from typing import get_args
 
-from companion.daemon.machine import (
-    Action,
-    Arm,
-    RequestStreams,
-    SafeAction,
-    SetMode,
-    State,
-    Takeoff,
-)
+from companion.commands import Action, Arm, RequestStreams, SafeAction, SetMode, State, Takeoff
 from companion.daemon.vehicle import PoseRateWatch, UpdateSignal, VehicleBasics
 from companion.errors import LinkError
 from companion.estimate import Drop, Estimate, fold_checked

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from companion.app import Daemon
-from companion.daemon.machine import State
+from companion.commands import State
 from companion.geodesy import GeoOrigin, frame_of_autopilot, from_local_ned
 from companion.harness.flight import demo_mission
 from companion.harness.mock import mock_config

@@ -20,7 +20,7 @@ from flying import flight, setpoints_received, until
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.app import Daemon
-from companion.daemon.machine import State
+from companion.commands import State
 from companion.harness.flight import demo_mission
 from companion.harness.mock import mock_config
 from sitl_mock.faults import FaultConfig

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from flying import flight, setpoints_received, until
 
-from companion.daemon.machine import State
+from companion.commands import State
 from companion.types import ControlOutput, VelocityCommand, vec3
 from sitl_mock.faults import FaultConfig
 

@@ -34,8 +34,8 @@ import track_fuzz
 import zenoh
 
 from companion.app import Daemon
+from companion.commands import State
 from companion.config.tracks import ZenohConfig
-from companion.daemon.machine import State
 from companion.harness.flight import demo_mission, run_demo
 from companion.harness.mock import free_tcp_port, mock_config
 from companion.tracks.codec import encode_track

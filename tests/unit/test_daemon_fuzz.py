@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.app import Daemon
-from companion.daemon.machine import State
+from companion.commands import State
 from companion.harness.flight import demo_mission
 from companion.mavlink.events import MAX_POSITION_M, MAX_SPEED_M_S
 from companion.mavlink.url import parse_url

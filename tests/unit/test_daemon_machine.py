@@ -6,19 +6,8 @@ from dataclasses import replace
 
 import pytest
 
-from companion.daemon.machine import (
-    Arm,
-    FailsafeActions,
-    Machine,
-    MachineParams,
-    Memory,
-    Observation,
-    RequestStreams,
-    SetMode,
-    Setpoint,
-    State,
-    Takeoff,
-)
+from companion.commands import Arm, FailsafeActions, RequestStreams, SetMode, State, Takeoff
+from companion.daemon.machine import Machine, MachineParams, Memory, Observation, Setpoint
 
 HEALTHY = Observation(
     now_s=0.0, detected=True, heartbeat_fresh=True, pose_fresh=True, armed=False,

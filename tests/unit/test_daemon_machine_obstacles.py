@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from companion.daemon.machine import Machine, MachineParams, Memory, Observation, Setpoint, State
+from companion.commands import State
+from companion.daemon.machine import Machine, MachineParams, Memory, Observation, Setpoint
 
 HEALTHY = Observation(
     now_s=0.0, detected=True, heartbeat_fresh=True, pose_fresh=True, on_ground=True,

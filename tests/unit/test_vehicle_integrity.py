@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.app import Daemon
-from companion.daemon.machine import RequestStreams, State
+from companion.commands import RequestStreams, State
 from companion.harness.flight import demo_mission
 from companion.mavlink.link import Backoff
 from companion.mavlink.url import parse_url
