@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from companion.mavlink.autopilot import Flavour, ModeNumbers
 from companion.mavlink.events import MAV_AUTOPILOT_ARDUPILOTMEGA
+from companion.mavlink.flavour import Flavour, ModeNumbers
 
 STABILIZE = 0
 ALT_HOLD = 2

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from companion.mavlink.autopilot import Flavour, ModeNumbers
 from companion.mavlink.events import MAV_AUTOPILOT_PX4
+from companion.mavlink.flavour import Flavour, ModeNumbers
 
 MAIN_MANUAL = 1
 MAIN_ALTCTL = 2

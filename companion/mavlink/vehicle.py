@@ -31,8 +31,9 @@ from companion.daemon.vehicle import PoseRateWatch, UpdateSignal, VehicleBasics
 from companion.errors import LinkError
 from companion.estimate import Drop, Estimate, fold_checked
 from companion.mavlink import events as ev
-from companion.mavlink.autopilot import AutopilotName, Flavour, flavour_by_name, flavour_for
+from companion.mavlink.autopilot import flavour_by_name, flavour_for
 from companion.mavlink.codec import MavlinkCodec, decode_param
+from companion.mavlink.flavour import AutopilotName, Flavour
 from companion.mavlink.link import Address, Backoff, MavlinkLink
 from companion.mavlink.signing import (
     SigningError,
