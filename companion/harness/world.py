@@ -27,7 +27,7 @@ from companion.errors import CompanionError, LinkError
 from companion.tracks.acl import client_config, router_config
 from companion.tracks.keys import KeySpace
 
-__all__ = ["FleetNetwork", "RouterProcess", "WorldProcess", "fleet_network", "main"]
+__all__ = ["FleetNetwork", "RouterProcess", "WorldProcess", "fleet_network"]
 
 _LOOPBACK = "127.0.0.1"
 
@@ -181,38 +181,13 @@ class RouterProcess(_Helper):
     """
 
     def __init__(self, config_file: Path, log_path: Path, *, max_s: float) -> None:
-        argv = ["-m", "companion.harness.world", "--router", str(config_file),
+        argv = ["-m", "companion.cli.fleet_router", "--router", str(config_file),
                 "--max-s", f"{max_s:.0f}"]  # fmt: skip
         super().__init__(argv, log_path, "the fleet's zenoh router", LinkError)
 
     def stop(self) -> None:
         """Stop it."""
         self._stop()
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m companion.harness.world --router FILE``: run a router until SIGTERM."""
-    import argparse
-    import threading
-
-    import zenoh
-
-    p = argparse.ArgumentParser(prog="python -m companion.harness.world")
-    p.add_argument("--router", type=Path, required=True, help="the router's Zenoh config")
-    p.add_argument("--max-s", type=float, default=3600.0, help="stop after this long anyway")
-    args = p.parse_args(argv)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        session = zenoh.open(zenoh.Config.from_file(args.router))
-    except Exception as exc:  # zenoh.ZError
-        print(f"fleet router: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps({"ready": True}), flush=True)
-    stop.wait(args.max_s)
-    session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
-    return 0
 
 
 class WorldProcess(_Helper):
@@ -252,6 +227,3 @@ class WorldProcess(_Helper):
             return stats
         return None
 
-
-if __name__ == "__main__":
-    sys.exit(main())
