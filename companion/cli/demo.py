@@ -135,9 +135,7 @@ def _fleet_handler(args: argparse.Namespace) -> int:
         print(json.dumps(s))
     else:
         _print_fleet(s)
-    sep = s["min_separation_m"]
-    ok = s["all_reached"] and s["collisions"] == 0 and sep is not None
-    return 0 if ok and sep > s["sum_of_radii_m"] else 1
+    return 0 if result.passed else 1
 
 
 def handler(args: argparse.Namespace) -> int:
@@ -165,8 +163,7 @@ def handler(args: argparse.Namespace) -> int:
         _print_summary(result.summary, result.report)
         if args.out:
             print(f"flight log, report.json and figures in {args.out}")
-    ok = result.summary["reached"] and result.summary["collisions"] == 0
-    return 0 if ok else 1
+    return 0 if result.passed else 1
 
 
 def register(subparsers: Any) -> None:

@@ -41,6 +41,18 @@ class FleetResult:
     reports: list[dict[str, Any]]
     daemons: list[DaemonReport]
 
+    @property
+    def passed(self) -> bool:
+        """Every vehicle reached its goal, none entered a zone, and every pair kept apart.
+
+        "Apart": the minimum centre distance of every pair stayed above the sum of the two
+        vehicles' radii (judged from the mocks' trajectories, `min_pairwise_separation`).
+        """
+        s = self.summary
+        sep = s["min_separation_m"]
+        ok = bool(s["all_reached"]) and s["collisions"] == 0 and sep is not None
+        return ok and sep > s["sum_of_radii_m"]
+
 
 def fleet_scenarios(
     base_path: str | Path, count: int, radius_m: float, out_dir: Path

@@ -42,6 +42,11 @@ class DemoResult:
     report: dict[str, Any]
     daemon: DaemonReport
 
+    @property
+    def passed(self) -> bool:
+        """The mock saw the goal reached and no zone entered."""
+        return bool(self.summary["reached"]) and self.summary["collisions"] == 0
+
 
 def demo_mission(
     scenario_path: str | Path, vehicle_port: int, overrides: Mapping[str, Any] | None = None

@@ -75,3 +75,17 @@ def test_fleet_scenarios_put_vehicles_on_a_circle_flying_to_the_antipodes(tmp_pa
         off = math.radians(scen.goal.yaw_deg) - heading  # same angle, modulo 2 pi
         assert math.cos(off) == pytest.approx(1.0, abs=1e-9)
         assert [o.id for o in scen.obstacles] == ["pylon"]
+
+
+def test_a_fleet_passes_only_reached_without_zone_entries_and_apart() -> None:
+    from companion.harness.fleet import FleetResult
+
+    good = {"all_reached": True, "collisions": 0, "min_separation_m": 0.5, "sum_of_radii_m": 0.4}
+    assert FleetResult(good, [], []).passed
+    for change in (
+        {"all_reached": False},
+        {"collisions": 1},
+        {"min_separation_m": None},
+        {"min_separation_m": 0.4},
+    ):
+        assert not FleetResult(good | change, [], []).passed, change
