@@ -22,7 +22,7 @@ import pytest
 from flying import flight, until
 
 from companion.cli.demo import run_demo
-from companion.daemon.machine import State
+from companion.commands import State
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
