@@ -45,7 +45,7 @@ from typing import Any
 import yaml
 from pymavlink import mavutil
 
-from companion.cli.demo import SETUP_PARAMS
+from companion.harness.mock import SETUP_PARAMS
 from companion.scenario import Circle, Linear, Motion, Static
 from sitl_mock.obstacle_publisher import ZenohOptions, encode_payload, obstacle_key, track_payload
 from sitl_mock.obstacle_publisher import zenoh_config as _zenoh_config
