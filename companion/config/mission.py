@@ -30,7 +30,7 @@ from companion.errors import ConfigError
 from companion.geometry import BoxFence, CylinderFence
 from companion.ident import IdentParams, ResponseModel
 from companion.mavlink.ardupilot import ARDUPILOT
-from companion.mavlink.autopilot import Flavour, check_safe_mode
+from companion.mavlink.flavour import Flavour, check_safe_mode
 from companion.mavlink.px4 import PX4
 from companion.mavlink.url import LinkUrl, parse_url
 from companion.timing import MAX_EARLY_FRACTION

@@ -18,7 +18,8 @@ import pytest
 import yaml
 from flying import commands_received, flight, setpoints_received, until
 
-from companion.daemon.machine import State, Step
+from companion.commands import State
+from companion.daemon.machine import Step
 from companion.types import ControlOutput, Diagnostics, VelocityCommand
 from sitl_mock import rc
 from sitl_mock.flightstack import StackConfig

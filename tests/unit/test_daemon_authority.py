@@ -12,20 +12,15 @@ from dataclasses import dataclass, replace
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.commands import Arm, RequestStreams, SafeAction, SetMode, State, Takeoff
 from companion.daemon.machine import (
     ACK_GRACE_S,
-    Arm,
     Decision,
     Machine,
     MachineParams,
     Memory,
     Observation,
-    RequestStreams,
-    SafeAction,
-    SetMode,
     Setpoint,
-    State,
-    Takeoff,
 )
 
 STABILIZE, ALT_HOLD, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 4, 5, 6, 9, 17
@@ -234,7 +229,7 @@ def test_the_minimum_height_does_not_apply_on_the_way_up() -> None:
 
 
 def test_the_minimum_height_failsafe_takes_its_configured_action() -> None:
-    from companion.daemon.machine import FailsafeActions
+    from companion.commands import FailsafeActions
 
     p = Pilot(min_height_m=1.0, failsafe=FailsafeActions(min_height="rtl"))
     p.navigating()
