@@ -41,7 +41,8 @@ from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.holonomic import HolonomicMemory
 from companion.control.safety import filter_tau_s, set_filter_tau
-from companion.daemon.limits import limit_command
+from companion.daemon.goals import resolve_goals
+from companion.daemon.limits import command_for
 from companion.daemon.machine import Machine, MachineParams, Memory, Observation, Setpoint
 from companion.daemon.obstacles import (
     CombinedSource,
@@ -59,7 +60,6 @@ from companion.geodesy import GeoOrigin, frame_of_autopilot
 from companion.geometry import (
     Geofence,
     closest_clearance,
-    ned_from_geodetic,
     zone_containing,
 )
 from companion.loop import FixedRateLoop
@@ -92,7 +92,6 @@ from companion.types import (
     ObstacleSnapshot,
     VehicleState,
     VelocityCommand,
-    vec3,
 )
 
 logger = logging.getLogger(__name__)
@@ -429,30 +428,19 @@ class Daemon:
     def _resolve_goals(self) -> list[Goal] | None:
         if self._goals is not None:
             return self._goals
-        goals: list[Goal] = []
         est = self.vehicle.estimate
-        for k, g in enumerate(self.mission.goals):
-            yaw = self.mission.goal_yaw_rad(k)
-            if g.pos_ned_m is not None:
-                goals.append(Goal(vec3(*g.pos_ned_m), yaw))
-                continue
-            if not est.has_origin or self.vehicle.autopilot is None:
-                return None
-            assert g.lat_deg is not None and g.lon_deg is not None and g.alt_amsl_m is not None
-            # In the autopilot's own projection: the frame of the LOCAL_POSITION_NED we fly on.
-            pos = ned_from_geodetic(
-                g.lat_deg,
-                g.lon_deg,
-                g.alt_amsl_m,
-                GeoOrigin(est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m),
-                frame_of_autopilot(self.vehicle.autopilot),
-            )
-            goals.append(Goal(pos, yaw))
-        self._goals = goals
-        logger.info(
-            "goals (NED m): %s",
-            "; ".join(f"{tuple(round(float(x), 2) for x in g.pos_ned_m)}" for g in goals),
+        origin = (
+            GeoOrigin(est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m)
+            if est.has_origin
+            else None
         )
+        goals = resolve_goals(self.mission.goals, origin, self.vehicle.autopilot)
+        if goals is not None:
+            self._goals = goals
+            logger.info(
+                "goals (NED m): %s",
+                "; ".join(f"{tuple(round(float(x), 2) for x in g.pos_ned_m)}" for g in goals),
+            )
         return goals
 
     def _tick(self, timing: TickTiming) -> None:
@@ -555,15 +543,9 @@ class Daemon:
         if entered_nav and vstate is not None and goals:
             self._law_memory = self.law.initial_memory(vstate, goals[self.memory.goal_index])
 
-        command: VelocityCommand | None = None
-        clipped: frozenset[str] = frozenset()
-        if decision.setpoint == Setpoint.CONTROL and output is not None and finite:
-            command, clipped = limit_command(output.command, self.limits)
-        elif decision.setpoint in (Setpoint.NEUTRAL, Setpoint.CONTROL):
-            # CONTROL on the tick that enters navigating: no output yet, hover this once.
-            command = VelocityCommand.hover()
-        elif decision.setpoint == Setpoint.CLIMB:
-            command = VelocityCommand(vec3(0.0, 0.0, -cfg.control.climb_speed_m_s), 0.0)
+        command, clipped = command_for(
+            decision.setpoint, output if finite else None, self.limits, cfg.control.climb_speed_m_s
+        )
         sent_s = math.nan
         if command is not None:
             handed = v.send_setpoint(

@@ -12,7 +12,6 @@ and radians inside; every duration is seconds, every distance metres. Examples:
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -505,10 +504,6 @@ class Mission:
     def tolerances_m(self) -> tuple[float, ...]:
         """Arrival tolerance of each goal."""
         return tuple(g.tolerance_m or self.config.arrival_tolerance_m for g in self.goals)
-
-    def goal_yaw_rad(self, index: int) -> float:
-        """Yaw of goal ``index`` in radians."""
-        return math.radians(self.goals[index].yaw_deg)
 
 
 def mission_from_dict(data: dict[str, object], source: str, base_dir: Path) -> Mission:

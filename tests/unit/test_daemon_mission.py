@@ -247,3 +247,23 @@ def test_the_minimum_height_is_the_mission_s_else_the_scenario_s_else_one_metre(
     assert m.min_height_m == 0.2 and m.keep_in().margins_m([0, 0, -1])["floor"] == 0.8
     law = m.build_law(VehicleLimits())
     assert law.keep_in == m.keep_in()  # type: ignore[attr-defined]
+
+
+def test_goals_resolve_once_the_origin_and_the_autopilot_are_known() -> None:
+    from companion.config.mission import GoalEntry
+    from companion.daemon.goals import resolve_goals
+
+    entries = [
+        GoalEntry(pos_ned_m=(1.0, 2.0, -3.0), yaw_deg=90.0),
+        GoalEntry(lat_deg=47.397742 + 1e-4, lon_deg=8.545594, alt_amsl_m=490.0),
+    ]
+    origin = GeoOrigin(47.397742, 8.545594, 488.0)
+    assert resolve_goals(entries, None, "px4") is None
+    assert resolve_goals(entries, origin, None) is None
+    local, geo = resolve_goals(entries, origin, "ardupilot") or []
+    np.testing.assert_array_equal(local.pos_ned_m, [1.0, 2.0, -3.0])
+    assert local.yaw_rad == pytest.approx(math.pi / 2)
+    np.testing.assert_allclose(
+        geo.pos_ned_m, ned_from_geodetic(47.397742 + 1e-4, 8.545594, 490.0, origin, "ardupilot")
+    )
+    assert resolve_goals(entries[:1], None, None) is not None  # local goals need neither
