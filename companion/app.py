@@ -8,10 +8,10 @@ the loop ends first, then the configured safe action is commanded if the daemon 
 control, then the flight log is flushed and the links closed (MAVLink, then Zenoh).
 
 Obstacles come from the mission's ``obstacles_from``: the scripted ones, live tracks over Zenoh
-(`companion.tracks.zenoh_io.open_track_layer`, opened in `Daemon.run` on the running loop), or
-both. With tracks the tick also publishes our own state and a telemetry summary (rate-limited,
-non-blocking, errors counted and logged, never raised) and logs the track counters every
-``_TRACK_LOG_PERIOD_S``.
+(`companion.tracks.chores.TrackChores`, opened in `Daemon.run` on the running loop), or both.
+With tracks the tick also runs the track chores after the setpoint went out: our own state and
+a telemetry summary published (rate-limited, non-blocking), silent sources and the counters
+logged.
 
 Side work never stops the loop: the flight log, the status callback and the track chores run
 after the setpoint went out, and an error in one of them is counted (`DaemonReport.side_errors`)
@@ -56,7 +56,7 @@ from companion.errors import CompanionError, ConfigError, LinkError
 from companion.estimate import Estimate
 from companion.flightlog import FlightLog, TickRecord
 from companion.flights import FlightRecorder
-from companion.geodesy import GeoOrigin, frame_of_autopilot
+from companion.geodesy import GeoOrigin
 from companion.geometry import (
     Geofence,
     closest_clearance,
@@ -83,7 +83,8 @@ from companion.timing import (
     PhaseLockParams,
     TickTiming,
 )
-from companion.tracks.zenoh_io import TelemetryValue, TrackLayer, open_track_layer
+from companion.tracks.chores import TrackChores, format_counters
+from companion.tracks.zenoh_io import TelemetryValue, TrackLayer
 from companion.types import (
     ControlOutput,
     FloatArray,
@@ -96,7 +97,6 @@ from companion.types import (
 
 logger = logging.getLogger(__name__)
 
-_TRACK_LOG_PERIOD_S = 10.0
 """How often the track counters are logged at INFO while tracks are used."""
 _LINK_LOG_PERIOD_S = 10.0
 """How often the MAVLink counters are logged at INFO, when something was dropped since."""
@@ -336,10 +336,7 @@ class Daemon:
             if self._wants_tracks
             else ScriptedSource(self._scripted, self._scenario_time)
         )
-        self.tracks: TrackLayer | None = None
-        self._next_track_log_s = -math.inf
-        self._silent: tuple[str, ...] = ()
-        self._geo_origin_set = cfg.tracks.geo_origin is not None
+        self._track_chores: TrackChores | None = None
         self.vehicle: VehicleLink = vehicle or mission_vehicle(mission, clock)
         self._on_status = on_status
         self.loop = _control_loop(mission, clock)
@@ -428,13 +425,7 @@ class Daemon:
     def _resolve_goals(self) -> list[Goal] | None:
         if self._goals is not None:
             return self._goals
-        est = self.vehicle.estimate
-        origin = (
-            GeoOrigin(est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m)
-            if est.has_origin
-            else None
-        )
-        goals = resolve_goals(self.mission.goals, origin, self.vehicle.autopilot)
+        goals = resolve_goals(self.mission.goals, self._origin(), self.vehicle.autopilot)
         if goals is not None:
             self._goals = goals
             logger.info(
@@ -577,8 +568,14 @@ class Daemon:
             self._notify_systemd(timing, goals, dist)
         except Exception:
             self._side_error("systemd")
-        if self.tracks is not None:
-            self._track_io(now, vstate, obs.pose_fresh, dist, snap)
+        if self._track_chores is not None:
+            try:
+                self._track_chores.after_tick(
+                    now, vstate if obs.pose_fresh else None,  # never a stale pose to the others
+                    lambda: self._telemetry(now, dist, snap), self._origin(), v.autopilot,
+                )  # fmt: skip
+            except Exception:
+                self._side_error("tracks")
         # Entering or leaving failsafe / yielded is what an operator must see.
         alarm = (State.FAILSAFE, State.YIELDED)
         level = (
@@ -702,53 +699,6 @@ class Daemon:
         ahead_m = command.vel_ned_m_s * c.setpoint_lookahead_s
         return est.pos_ned_m + est.vel_ned_m_s * age_s + ahead_m
 
-    def _track_io(
-        self,
-        now_s: float,
-        vstate: VehicleState | None,
-        pose_fresh: bool,
-        goal_distance_m: float,
-        snap: ObstacleSnapshot,
-    ) -> None:
-        """The tick's track-layer chores, after the setpoint went out; never raises."""
-        layer = self.tracks
-        assert layer is not None
-        try:
-            if vstate is not None and pose_fresh:
-                # Never a stale pose: other vehicles would trust it as current.
-                layer.own.publish_state(now_s, vstate.pos_ned_m, vstate.vel_ned_m_s)
-            if layer.own.telemetry_due(now_s):
-                layer.own.publish_telemetry(now_s, self._telemetry(now_s, goal_distance_m, snap))
-            est = self.vehicle.estimate
-            autopilot = self.vehicle.autopilot
-            if autopilot is not None and layer.table.geo_frame == "tangent":
-                # wgs84 tracks in the autopilot's projection, the frame of its local pose.
-                layer.table.geo_frame = frame_of_autopilot(autopilot)
-            if not self._geo_origin_set and est.has_origin:
-                self._geo_origin_set = True
-                layer.table.set_geo_origin(
-                    GeoOrigin(est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m)
-                )
-                logger.info(
-                    "tracks: geodetic origin from the vehicle (%.7f, %.7f, %.1f m)",
-                    est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m,
-                )  # fmt: skip
-            silent = layer.source.silent
-            if silent != self._silent:
-                if silent:
-                    logger.warning(
-                        "tracks: required source(s) silent for over %.2f s: %s",
-                        layer.source.source_timeout_s, ", ".join(silent),
-                    )  # fmt: skip
-                else:
-                    logger.info("tracks: every required source is delivering again")
-                self._silent = silent
-            if now_s >= self._next_track_log_s:
-                self._next_track_log_s = now_s + _TRACK_LOG_PERIOD_S
-                logger.info("tracks: %s", _format_counters(self.track_counters()))
-        except Exception:
-            self._side_error("tracks")
-
     def _telemetry(
         self, now_s: float, goal_distance_m: float, snap: ObstacleSnapshot
     ) -> dict[str, TelemetryValue]:
@@ -781,26 +731,14 @@ class Daemon:
             },
         }
 
-    def track_counters(self) -> dict[str, Any] | None:
-        """Live track-layer counters (None without tracks).
+    @property
+    def tracks(self) -> TrackLayer | None:
+        """The open Zenoh track layer (None without tracks, or before `run` opened it)."""
+        return self._track_chores.layer if self._track_chores is not None else None
 
-        Keys: ``live`` (tracks in the table), ``table`` (`TrackTable.counters`: accepted,
-        rejected.<reason>, expired...), ``rejected`` (their sum), ``transport``
-        (`TrackSubscriber.stats`), ``silent`` (required sources silent at the last tick),
-        ``publish_errors`` and ``skipped_invalid`` of our own state publisher.
-        """
-        layer = self.tracks
-        if layer is None:
-            return None
-        return {
-            "live": len(layer.table),
-            "table": dict(layer.table.counters),
-            "rejected": layer.table.rejected_total(),
-            "transport": dict(layer.subscriber.stats),
-            "silent": list(layer.source.silent),
-            "publish_errors": layer.own.publish_errors,
-            "skipped_invalid": layer.own.skipped_invalid,
-        }
+    def track_counters(self) -> dict[str, Any] | None:
+        """Live track-layer counters (`TrackChores.counters`), None without tracks."""
+        return self._track_chores.counters() if self._track_chores is not None else None
 
     def _control(
         self, vstate: VehicleState, obstacles: Obstacles, goal: Goal
@@ -1042,7 +980,7 @@ class Daemon:
             LinkError: the session cannot be opened (e.g. the listen port is taken).
         """
         cfg = self.mission.config
-        layer = open_track_layer(
+        chores = TrackChores.open(
             cfg.zenoh,
             cfg.tracks,
             asyncio.get_running_loop(),
@@ -1050,34 +988,25 @@ class Daemon:
             vehicle_radius_m=mission_vehicle_radius(self.mission),
             mono_clock=self._clock,
         )
-        self.tracks = layer
-        live: ObstacleSource = layer.source
+        self._track_chores = chores
+        live: ObstacleSource = chores.layer.source
         self.obstacles = (
             CombinedSource([ScriptedSource(self._scripted, self._scenario_time), live])
             if cfg.obstacles_from == "both"
             else live
         )
-        z, t = cfg.zenoh, cfg.tracks
-        logger.info(
-            "tracks: zenoh %s (listen %s, connect %s, multicast %s); %s as %s; required %s",
-            z.mode, ",".join(z.listen_endpoints) or "-", ",".join(z.connect_endpoints) or "-",
-            "on" if z.multicast_scouting else "off", layer.keys.obstacles_wildcard(),
-            t.publish.vehicle_id, ",".join(t.required_sources) or "none",
-        )  # fmt: skip
-        if not t.required_sources:
-            logger.warning(
-                "tracks: no required_sources, so a dead track link looks like an empty sky; "
-                "the obstacles_stale failsafe cannot fire"
-            )
 
     def _close_tracks(self) -> None:
-        layer, self.tracks = self.tracks, None
-        if layer is None:
-            return
-        try:
-            layer.close()
-        except Exception:
-            logger.warning("closing the zenoh session failed", exc_info=True)
+        chores, self._track_chores = self._track_chores, None
+        if chores is not None:
+            chores.close()
+
+    def _origin(self) -> GeoOrigin | None:
+        """The vehicle's geodetic origin, None while it has reported none."""
+        est = self.vehicle.estimate
+        if not est.has_origin:
+            return None
+        return GeoOrigin(est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_amsl_m)
 
     def _position(self) -> FloatArray | None:
         return self.vehicle.estimate.pos_ned_m
@@ -1125,7 +1054,7 @@ class Daemon:
             logger.warning("side-work errors during the flight: %s", r.side_errors)
         r.tracks = self.track_counters()
         if r.tracks is not None:
-            logger.info("tracks at exit: %s", _format_counters(r.tracks))
+            logger.info("tracks at exit: %s", format_counters(r.tracks))
         if self._log is not None:
             self._log.close()
             r.log_rows = self._log.rows
@@ -1141,24 +1070,6 @@ class Daemon:
 def _format_link(c: dict[str, int]) -> str:
     """The MAVLink counters in one line (zeros left out)."""
     return ", ".join(f"{k} {v}" for k, v in c.items() if v) or "nothing yet"
-
-
-def _format_counters(c: dict[str, Any] | None) -> str:
-    if c is None:
-        return "-"
-    table = c["table"]
-    rejected = ", ".join(
-        f"{k.removeprefix('rejected.')} {v}"
-        for k, v in sorted(table.items())
-        if k.startswith("rejected.")
-    )
-    t = c["transport"]
-    return (
-        f"{c['live']} live, accepted {table.get('accepted', 0)}, rejected {c['rejected']}"
-        f"{f' ({rejected})' if rejected else ''}, expired {table.get('expired', 0)}; received "
-        f"{t['received']}, ignored {t['ignored']}, overflow {t['overflow']}; silent "
-        f"{','.join(c['silent']) or 'none'}"
-    )
 
 
 async def _relay(source: asyncio.Event, target: asyncio.Event) -> None:
