@@ -1,11 +1,14 @@
 """Composition root of the daemon: builds every part from a mission, runs them, shuts down.
 
 Data flows one way: vehicle link (bytes -> codec -> `estimate.fold`) -> tick: obstacles +
-estimate -> control law -> final limits -> state machine -> vehicle link (setpoint, commands).
-The tick of the fixed-rate loop is the only place that sends setpoints. One TaskGroup owns the
-long-lived tasks (``control-loop``, ``stop-watch``); signal handlers only set flags. On a stop
-the loop ends first, then the configured safe action is commanded if the daemon was in
-control, then the flight log is flushed and the links closed (MAVLink, then Zenoh).
+estimate -> control law -> `daemon.observe` -> state machine -> `daemon.limits.command_for` ->
+vehicle link (setpoint, commands). The pure parts live in `companion.daemon` (goals, observation,
+machine, command), the track chores in `companion.tracks.chores`; this module wires them. The
+tick of the fixed-rate loop is the only place that sends setpoints. One TaskGroup owns the
+long-lived tasks (``control-loop``, ``stop-watch``); signal handlers only set flags. One
+AsyncExitStack undoes start-up in reverse: on a stop the loop ends first, then the configured
+safe action is commanded if the daemon was in control, then the flight log is flushed and the
+links closed (MAVLink, then Zenoh).
 
 Obstacles come from the mission's ``obstacles_from``: the scripted ones, live tracks over Zenoh
 (`companion.tracks.chores.TrackChores`, opened in `Daemon.run` on the running loop), or both.
@@ -29,13 +32,13 @@ import os
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from companion.commands import State
+from companion.commands import AutopilotTraits, State
 from companion.config.mission import Mission
 from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
@@ -43,7 +46,15 @@ from companion.control.holonomic import HolonomicMemory
 from companion.control.safety import filter_tau_s, set_filter_tau
 from companion.daemon.goals import resolve_goals
 from companion.daemon.limits import command_for
-from companion.daemon.machine import Machine, MachineParams, Memory, Observation, Setpoint
+from companion.daemon.machine import (
+    Decision,
+    Machine,
+    MachineParams,
+    Memory,
+    Observation,
+    Setpoint,
+)
+from companion.daemon.observe import Freshness, LinkView, observe
 from companion.daemon.obstacles import (
     CombinedSource,
     ObstacleSource,
@@ -60,7 +71,6 @@ from companion.geodesy import GeoOrigin
 from companion.geometry import (
     Geofence,
     closest_clearance,
-    zone_containing,
 )
 from companion.loop import FixedRateLoop
 from companion.mavlink.link import Backoff
@@ -287,6 +297,24 @@ def _control_loop(mission: Mission, clock: Callable[[], float]) -> FixedRateLoop
     return FixedRateLoop(c.rate_hz, clock, phase_lock=lock, early_wake=early)
 
 
+@dataclass(frozen=True, slots=True)
+class _Tick:
+    """What one tick saw, decided and sent: the input of its side work."""
+
+    timing: TickTiming
+    before: Memory
+    decision: Decision
+    obs: Observation
+    snap: ObstacleSnapshot
+    goals: list[Goal] | None
+    goal: Goal | None
+    vstate: VehicleState | None
+    output: ControlOutput | None
+    command: VelocityCommand | None
+    clipped: frozenset[str]
+    sent_s: float
+
+
 class Daemon:
     """The companion daemon for one mission.
 
@@ -363,7 +391,7 @@ class Daemon:
             min_height_margin_m=fs.min_height_margin_m,
         )
         self.machine = Machine(self._params)
-        self._tuned = False
+        self._freshness = Freshness(fs.heartbeat_timeout_s, fs.pose_timeout_s)
         self.memory: Memory = self.machine.initial(self._start_s)
         self.report = DaemonReport(log_path=cfg.flight_log)
         self._goals: list[Goal] | None = None
@@ -435,41 +463,13 @@ class Daemon:
         return goals
 
     def _tick(self, timing: TickTiming) -> None:
+        """One period: read the vehicle, decide, send the setpoint; then the side work."""
         now = timing.wake_s
-        cfg = self.mission.config
-        fs = cfg.failsafe
         v = self.vehicle
         v.poll(now, self.memory.state)
-        if v.fatal is not None:
-            self._fail(v.fatal)
+        if self._link_failed(now):
             return
-        if v.autopilot is not None and not self._tuned:
-            # The autopilot's engage details are known only once it has spoken.
-            self._tuned = True
-            self._params = replace(
-                self._params, prestream_s=v.prestream_s, takeoff_by_command=v.takeoff_by_command
-            )
-            self.machine = Machine(self._params)
-        if (
-            self.memory.state == State.CONNECTING
-            and cfg.connection.connect_timeout_s is not None
-            and now - self._start_s > cfg.connection.connect_timeout_s
-        ):
-            self._fail(
-                LinkError(
-                    f"no autopilot heartbeat on {cfg.connection.url} within "
-                    f"{cfg.connection.connect_timeout_s:g} s (is the vehicle connected?)"
-                )
-            )
-            return
-
-        rebooted = v.reboots != self._reboots_seen
-        if rebooted:
-            # The autopilot restarted: whatever it said before (origin, pose) is gone, and this
-            # tick must see the pose as stale even if the new clock's first sample is in.
-            self._reboots_seen = v.reboots
-            if any(g.geodetic for g in self.mission.goals):
-                self._goals = None  # re-resolved from the new origin
+        rebooted = self._saw_reboot()
         est = v.estimate
         # The pose is complete when the later of position and attitude is in; the phase lock
         # aims the next deadlines just after that (it ignores a stamp it has already seen).
@@ -478,53 +478,20 @@ class Daemon:
         goals = self._resolve_goals()
         goal = goals[min(self.memory.goal_index, len(goals) - 1)] if goals else None
         snap = self.obstacles.snapshot(now)
-        pose_age = est.pose_age_s(now)
         vstate = est.vehicle_state()
-        pos = vstate.pos_ned_m if vstate is not None else None
-
-        output: ControlOutput | None = None
-        finite = True
+        output, finite = None, True
         if self.memory.state in (State.NAVIGATING, State.HOLDING) and vstate and goal is not None:
             # The command takes effect after the autopilot's delay: the law sees that instant.
             ahead, obstacles_ahead = self.response.predict(vstate, snap.obstacles, now)
             # ...and its goal term the point the vehicle coasts to (no overshoot, no ringing).
             law_goal = self.response.lead_goal(goal, ahead)
             output, finite = self._control(ahead, obstacles_ahead, law_goal)
-
-        dist = (
-            math.dist(pos.tolist(), goal.pos_ned_m.tolist())
-            if pos is not None and goal
-            else math.nan
-        )
-        preflight = self._run_preflight(now)
-        obs = Observation(
-            now_s=now,
-            detected=v.autopilot is not None,
-            # A lost TCP / serial link is a lost heartbeat now, not after the timeout.
-            heartbeat_fresh=v.connected and est.heartbeat_age_s(now) <= fs.heartbeat_timeout_s,
-            pose_fresh=vstate is not None and pose_age <= fs.pose_timeout_s and not rebooted,
-            pose_age_s=pose_age,
-            goals_ready=goals is not None,
-            guided=v.in_guided_mode(),
-            action_mode=v.action_mode(),
-            mode=est.custom_mode if v.autopilot is not None else None,
-            mode_rx_s=est.heartbeat_rx_s,
-            mode_ack_s=v.mode_ack_s,
-            preflight_done=preflight is not None and preflight.done,
-            preflight_error=preflight.error if preflight is not None else "",
-            armed=est.armed,
-            on_ground=est.on_ground() if vstate is not None else True,
-            height_m=est.height_m(),
-            goal_distance_m=dist,
-            command_finite=finite,
-            obstacles_fresh=snap.fresh,
-            inside_zone=zone_containing(pos, snap.obstacles) if pos is not None else None,
-            outside_geofence=(
-                pos is not None and self.fence is not None and not self.fence.contains(pos)
-            ),
-            overrun_streak=self.loop.stats.overrun_streak,
-            reengage=self._reengage,
-        )
+        obs = observe(
+            now, est, self._link_view(), snap, goal, goals_ready=goals is not None,
+            freshness=self._freshness, rebooted=rebooted, fence=self.fence,
+            command_finite=finite, preflight=self._run_preflight(now),
+            overrun_streak=self.loop.stats.overrun_streak, reengage=self._reengage,
+        )  # fmt: skip
         self._reengage = False
         before = self.memory
         decision, self.memory = self.machine.step(before, obs)
@@ -533,35 +500,89 @@ class Daemon:
         )
         if entered_nav and vstate is not None and goals:
             self._law_memory = self.law.initial_memory(vstate, goals[self.memory.goal_index])
-
         command, clipped = command_for(
-            decision.setpoint, output if finite else None, self.limits, cfg.control.climb_speed_m_s
-        )
-        sent_s = math.nan
-        if command is not None:
-            handed = v.send_setpoint(
-                command, now - self._start_s, self._setpoint_position(command, now)
-            )
-            if handed is not None:
-                sent_s = handed
-                self.report.setpoints_sent += 1
-        else:
-            v.stop_setpoints()
-
+            decision.setpoint, output if finite else None, self.limits,
+            self.mission.config.control.climb_speed_m_s,
+        )  # fmt: skip
+        sent_s = self._send(command, now)
         for action in decision.actions:
             v.execute(action)
         # Side work from here on: the setpoint is out; nothing below may end the loop.
+        self._side_work(
+            _Tick(timing, before, decision, obs, snap, goals, goal, vstate, output, command,
+                  clipped, sent_s)
+        )  # fmt: skip
+
+    def _link_failed(self, now_s: float) -> bool:
+        """End the run on a fatal link error or when no autopilot answered in time."""
+        v = self.vehicle
+        if v.fatal is not None:
+            self._fail(v.fatal)
+            return True
+        conn = self.mission.config.connection
+        if (
+            self.memory.state == State.CONNECTING
+            and conn.connect_timeout_s is not None
+            and now_s - self._start_s > conn.connect_timeout_s
+        ):
+            self._fail(
+                LinkError(
+                    f"no autopilot heartbeat on {conn.url} within "
+                    f"{conn.connect_timeout_s:g} s (is the vehicle connected?)"
+                )
+            )
+            return True
+        return False
+
+    def _saw_reboot(self) -> bool:
+        """True once per autopilot restart: what it said before (origin, pose) is gone."""
+        v = self.vehicle
+        if v.reboots == self._reboots_seen:
+            return False
+        self._reboots_seen = v.reboots
+        if any(g.geodetic for g in self.mission.goals):
+            self._goals = None  # re-resolved from the new origin
+        return True
+
+    def _link_view(self) -> LinkView:
+        """What the vehicle link reports now (the autopilot's traits once it is detected)."""
+        v = self.vehicle
+        traits = (
+            AutopilotTraits(v.prestream_s, v.takeoff_by_command)
+            if v.autopilot is not None
+            else None
+        )
+        return LinkView(v.connected, traits, v.in_guided_mode(), v.action_mode(), v.mode_ack_s)
+
+    def _send(self, command: VelocityCommand | None, now_s: float) -> float:
+        """Hand the tick's setpoint to the link; return when it went out (nan: not sent)."""
+        if command is None:
+            self.vehicle.stop_setpoints()
+            return math.nan
+        handed = self.vehicle.send_setpoint(
+            command, now_s - self._start_s, self._setpoint_position(command, now_s)
+        )
+        if handed is None:
+            return math.nan
+        self.report.setpoints_sent += 1
+        return handed
+
+    def _side_work(self, tick: _Tick) -> None:
+        """After the setpoint went out: status, tracks, logs. Errors are counted, never raised."""
+        timing, before, decision, snap = tick.timing, tick.before, tick.decision, tick.snap
+        goals = tick.goals
+        now, dist = timing.wake_s, tick.obs.goal_distance_m
         self._view = (now, dist, snap)
         try:
             flown = (
                 decision.setpoint == Setpoint.CONTROL
-                and command is not None
-                and math.isfinite(sent_s)
-                and v.in_guided_mode()
-                and est.armed
-                and not obs.on_ground
+                and tick.command is not None
+                and math.isfinite(tick.sent_s)
+                and self.vehicle.in_guided_mode()
+                and self.vehicle.estimate.armed
+                and not tick.obs.on_ground
             )
-            self._identify(now, command if flown else None, vstate)
+            self._identify(now, tick.command if flown else None, tick.vstate)
         except Exception:
             self._side_error("identification")
         try:
@@ -571,8 +592,9 @@ class Daemon:
         if self._track_chores is not None:
             try:
                 self._track_chores.after_tick(
-                    now, vstate if obs.pose_fresh else None,  # never a stale pose to the others
-                    lambda: self._telemetry(now, dist, snap), self._origin(), v.autopilot,
+                    now, tick.vstate if tick.obs.pose_fresh else None,  # never a stale pose
+                    lambda: self._telemetry(now, dist, snap), self._origin(),
+                    self.vehicle.autopilot,
                 )  # fmt: skip
             except Exception:
                 self._side_error("tracks")
@@ -589,9 +611,9 @@ class Daemon:
             try:
                 self._write_log(
                     timing=timing,
-                    setpoint=decision.setpoint if command is not None else Setpoint.NONE,
-                    command=command, output=output, clipped=clipped, snap=snap, goal=goal,
-                    pose_age_s=pose_age, sent_s=sent_s,
+                    setpoint=decision.setpoint if tick.command is not None else Setpoint.NONE,
+                    command=tick.command, output=tick.output, clipped=tick.clipped, snap=snap,
+                    goal=tick.goal, pose_age_s=tick.obs.pose_age_s, sent_s=tick.sent_s,
                 )  # fmt: skip
             except Exception:
                 self._side_error("flight_log")
@@ -839,34 +861,24 @@ class Daemon:
         self._halt = asyncio.Event()
         # Which backend evaluates the law (controller.backend): python, or compiled by numba.
         logger.info("law %s, backend: %s", self.law.name, getattr(self.law, "backend", "python"))
-        if self._wants_tracks:
-            self._open_tracks()
-        try:
+        # Shutdown in the reverse order of start-up: the vehicle handed over first (the safe
+        # action, if we were in control), then the service, the report and the flight log and
+        # MAVLink link (`_finish`), the Zenoh session last.
+        async with contextlib.AsyncExitStack() as stack:
+            if self._wants_tracks:
+                self._open_tracks()
+                stack.callback(self._close_tracks)
             await self.vehicle.open()
-        except BaseException:
-            self._close_tracks()
-            raise
-        if self.mission.config.flight_log:
-            try:
-                self._log = FlightLog(
-                    self.mission.config.flight_log, [o.id for o in self._scripted]
-                )
-            except OSError as exc:
-                self.vehicle.close()
-                self._close_tracks()
-                raise CompanionError(
-                    f"cannot write the flight log {self.mission.config.flight_log}: "
-                    f"{exc.strerror or exc}"
-                ) from exc
-        try:
-            await self._open_service()
-        except BaseException:
-            if self._log is not None:
-                self._log.close()
-            self.vehicle.close()
-            self._close_tracks()
-            raise
-        try:
+            with contextlib.ExitStack() as opening:  # undone only if a later step fails
+                opening.callback(self.vehicle.close)
+                self._open_flight_log()
+                if self._log is not None:
+                    opening.callback(self._log.close)
+                await self._open_service()
+                opening.pop_all()  # from here on `_finish` closes them
+            stack.callback(self._finish)
+            stack.push_async_callback(self._close_service)
+            stack.push_async_callback(self._hand_over)
             async with asyncio.TaskGroup() as tg:
                 loop_task = tg.create_task(
                     self.loop.run(self._tick, self._halt), name="control-loop"
@@ -874,22 +886,32 @@ class Daemon:
                 if stop is not None:
                     watch = tg.create_task(_relay(stop, self._halt), name="stop-watch")
                     loop_task.add_done_callback(lambda _t: watch.cancel())
-        finally:
-            self.service.stopping(str(self._fatal) if self._fatal is not None else "stop requested")
-            # Also after a crash of the loop: hand the vehicle over before leaving.
-            try:
-                await self._goodbye()
-            finally:
-                try:
-                    await self._close_service()
-                    self._finish()
-                finally:
-                    self._close_tracks()
         if self._fatal is not None:
             if isinstance(self._fatal, CompanionError):
                 raise self._fatal
             raise LinkError(str(self._fatal))
         return self.report
+
+    def _open_flight_log(self) -> None:
+        """Open the mission's ``flight_log`` file, if any.
+
+        Raises:
+            CompanionError: it cannot be written.
+        """
+        path = self.mission.config.flight_log
+        if not path:
+            return
+        try:
+            self._log = FlightLog(path, [o.id for o in self._scripted])
+        except OSError as exc:
+            raise CompanionError(
+                f"cannot write the flight log {path}: {exc.strerror or exc}"
+            ) from exc
+
+    async def _hand_over(self) -> None:
+        """On the way out, also after a crash of the loop: hand the vehicle over."""
+        self.service.stopping(str(self._fatal) if self._fatal is not None else "stop requested")
+        await self._goodbye()
 
     # -- service: systemd notify, status socket, per-flight logs (companion.service) -----------
 

@@ -68,3 +68,18 @@ class FailsafeActions:
     overrun: SafeAction = "hold"
     obstacles_stale: SafeAction = "hold"
     min_height: SafeAction = "hold"
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotTraits:
+    """What engaging needs to know of the detected autopilot (its flavour's answers).
+
+    Attributes:
+        prestream_s: Neutral setpoints streamed before asking for the guided mode (PX4 refuses
+            OFFBOARD without a setpoint stream).
+        takeoff_by_command: True for ArduPilot (MAV_CMD_NAV_TAKEOFF: ArduCopter ignores
+            velocity setpoints on the ground), False for PX4 (it climbs on setpoints).
+    """
+
+    prestream_s: float = 1.2
+    takeoff_by_command: bool = False

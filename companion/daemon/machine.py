@@ -45,6 +45,7 @@ from typing import Literal
 from companion.commands import (
     Action,
     Arm,
+    AutopilotTraits,
     FailsafeActions,
     RequestStreams,
     SafeAction,
@@ -100,9 +101,6 @@ class MachineParams:
         stop_action: Safe action commanded on a clean stop while the daemon commands the vehicle.
         takeoff_height_m: Height above home to take off to when engaging on the ground.
         takeoff_tolerance_m: How close to the takeoff height counts as done.
-        takeoff_by_command: True for ArduPilot (MAV_CMD_NAV_TAKEOFF), False for PX4 (climb
-            setpoints).
-        prestream_s: Neutral setpoints streamed before asking for the guided mode (auto).
         retry_s: Period of command retries until the vehicle confirms.
         engage_timeout_s: Longest wait for each engage step before giving up.
         takeoff_timeout_s: Longest takeoff.
@@ -122,8 +120,6 @@ class MachineParams:
     stop_action: SafeAction = "hold"
     takeoff_height_m: float = 2.5
     takeoff_tolerance_m: float = 0.3
-    takeoff_by_command: bool = False
-    prestream_s: float = 1.2
     retry_s: float = 1.0
     engage_timeout_s: float = 10.0
     takeoff_timeout_s: float = 30.0
@@ -141,6 +137,8 @@ class Observation:
     Attributes:
         now_s: Monotonic time of the tick.
         detected: An autopilot heartbeat picked the vehicle.
+        autopilot: Its traits (the prestream and take-off of its flavour; defaults until it is
+            detected).
         heartbeat_fresh: The autopilot heartbeat is younger than its timeout.
         pose_fresh: Position and attitude are younger than the pose timeout.
         pose_age_s: Age of the older of the two (for the log line), inf if never received.
@@ -166,6 +164,7 @@ class Observation:
 
     now_s: float
     detected: bool = False
+    autopilot: AutopilotTraits = field(default_factory=AutopilotTraits)
     heartbeat_fresh: bool = False
     pose_fresh: bool = False
     pose_age_s: float = math.inf
@@ -482,7 +481,7 @@ class Machine:
         since = obs.now_s - mem.step_since_s
 
         if mem.step == Step.PRESTREAM:
-            if since >= p.prestream_s:
+            if since >= obs.autopilot.prestream_s:
                 mem = replace(mem, step=Step.SET_MODE, step_since_s=obs.now_s)
                 return self._engaging(mem, obs)
             return Decision(mem.state, Setpoint.NEUTRAL), mem
@@ -529,7 +528,7 @@ class Machine:
         if since > p.takeoff_timeout_s:
             return self._failsafe(mem, obs, "land", "takeoff did not reach its height")
         mem = replace(mem, attempts=max(1, mem.attempts))
-        if not p.takeoff_by_command:
+        if not obs.autopilot.takeoff_by_command:
             return Decision(mem.state, Setpoint.CLIMB), mem
         # ArduCopter: no setpoints during the takeoff (they would cancel it).
         if obs.on_ground and self._retry_due(mem, obs.now_s) and mem.attempts <= 5:

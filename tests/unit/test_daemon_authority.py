@@ -12,7 +12,15 @@ from dataclasses import dataclass, replace
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.commands import Arm, RequestStreams, SafeAction, SetMode, State, Takeoff
+from companion.commands import (
+    Arm,
+    AutopilotTraits,
+    RequestStreams,
+    SafeAction,
+    SetMode,
+    State,
+    Takeoff,
+)
 from companion.daemon.machine import (
     ACK_GRACE_S,
     Decision,
@@ -26,6 +34,7 @@ from companion.daemon.machine import (
 STABILIZE, ALT_HOLD, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 4, 5, 6, 9, 17
 ACTION_OF: dict[int, SafeAction] = {BRAKE: "hold", LAND: "land", RTL: "rtl"}
 MODE_OF = {"guided": GUIDED, "hold": BRAKE, "land": LAND, "rtl": RTL}
+ARDUCOPTER = AutopilotTraits(takeoff_by_command=True)
 
 
 def seen(mode: int, now_s: float, **changes: object) -> Observation:
@@ -33,7 +42,7 @@ def seen(mode: int, now_s: float, **changes: object) -> Observation:
     base = Observation(
         now_s=now_s, detected=True, heartbeat_fresh=True, pose_fresh=True, armed=True,
         on_ground=False, height_m=3.0, goal_distance_m=10.0, mode=mode, mode_rx_s=now_s,
-        guided=mode == GUIDED, action_mode=ACTION_OF.get(mode),
+        guided=mode == GUIDED, action_mode=ACTION_OF.get(mode), autopilot=ARDUCOPTER,
     )  # fmt: skip
     return replace(base, **changes)  # type: ignore[arg-type]
 
@@ -42,7 +51,9 @@ class Pilot:
     """Drives a machine at 50 Hz with a vehicle whose mode the test sets."""
 
     def __init__(self, **params: object) -> None:
-        defaults: dict[str, object] = {"engagement": "auto", "takeoff_by_command": True}
+        traits = {k: params.pop(k) for k in ("prestream_s", "takeoff_by_command") if k in params}
+        self.traits = replace(ARDUCOPTER, **traits)  # type: ignore[arg-type]
+        defaults: dict[str, object] = {"engagement": "auto"}
         self.m = Machine(MachineParams(**(defaults | params)))  # type: ignore[arg-type]
         self.mem: Memory = self.m.initial(0.0)
         self.t = 0.0
@@ -52,7 +63,7 @@ class Pilot:
 
     def tick(self, dt: float = 0.02, **changes: object) -> Decision:
         self.t += dt
-        obs = seen(self.mode, self.t, mode_ack_s=self.ack_s)
+        obs = seen(self.mode, self.t, mode_ack_s=self.ack_s, autopilot=self.traits)
         obs = replace(obs, **changes)  # type: ignore[arg-type]
         decision, self.mem = self.m.step(self.mem, obs)
         self.notes += decision.notes
@@ -304,7 +315,6 @@ def test_after_an_unrequested_mode_the_daemon_sends_no_command_and_no_setpoint(
         MachineParams(
             engagement=engagement,  # type: ignore[arg-type]
             end_action=end_action,  # type: ignore[arg-type]
-            takeoff_by_command=True,
             min_height_m=1.0,
         )
     )

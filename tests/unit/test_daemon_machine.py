@@ -6,7 +6,15 @@ from dataclasses import replace
 
 import pytest
 
-from companion.commands import Arm, FailsafeActions, RequestStreams, SetMode, State, Takeoff
+from companion.commands import (
+    Arm,
+    AutopilotTraits,
+    FailsafeActions,
+    RequestStreams,
+    SetMode,
+    State,
+    Takeoff,
+)
 from companion.daemon.machine import Machine, MachineParams, Memory, Observation, Setpoint
 
 HEALTHY = Observation(
@@ -19,6 +27,9 @@ class Run:
     """Drives a machine tick by tick at 50 Hz."""
 
     def __init__(self, **params: object) -> None:
+        # The autopilot's traits come with each observation, the rest is the machine's.
+        traits = {k: params.pop(k) for k in ("prestream_s", "takeoff_by_command") if k in params}
+        self.traits = AutopilotTraits(**traits)  # type: ignore[arg-type]
         self.m = Machine(MachineParams(**params))  # type: ignore[arg-type]
         self.mem: Memory = self.m.initial(0.0)
         self.t = 0.0
@@ -26,7 +37,8 @@ class Run:
 
     def tick(self, obs: Observation = HEALTHY, dt: float = 0.02, **changes: object):  # type: ignore[no-untyped-def]
         self.t += dt
-        decision, self.mem = self.m.step(self.mem, replace(obs, now_s=self.t, **changes))  # type: ignore[arg-type]
+        obs = replace(obs, now_s=self.t, autopilot=self.traits)
+        decision, self.mem = self.m.step(self.mem, replace(obs, **changes))  # type: ignore[arg-type]
         self.notes += decision.notes
         return decision
 
