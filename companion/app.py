@@ -62,7 +62,6 @@ from companion.daemon.obstacles import (
     UnavailableSource,
 )
 from companion.daemon.preflight import PreflightCheck
-from companion.daemon.vehicle import VehicleLink
 from companion.errors import CompanionError, ConfigError, LinkError
 from companion.estimate import Estimate
 from companion.flightlog import FlightLog, TickRecord
@@ -104,6 +103,7 @@ from companion.types import (
     VehicleState,
     VelocityCommand,
 )
+from companion.vehiclelink import VehicleLink
 
 logger = logging.getLogger(__name__)
 

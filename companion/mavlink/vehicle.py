@@ -27,7 +27,6 @@ from collections.abc import Callable, Mapping
 from typing import get_args
 
 from companion.commands import Action, Arm, RequestStreams, SafeAction, SetMode, State, Takeoff
-from companion.daemon.vehicle import PoseRateWatch, UpdateSignal, VehicleBasics
 from companion.errors import LinkError
 from companion.estimate import Drop, Estimate, fold_checked
 from companion.mavlink import events as ev
@@ -44,6 +43,7 @@ from companion.mavlink.signing import (
 from companion.mavlink.url import LinkUrl
 from companion.ratelimit import RateLimitedLogger
 from companion.types import FloatArray, VelocityCommand
+from companion.vehiclelink import PoseRateWatch, UpdateSignal, VehicleBasics
 
 logger = logging.getLogger(__name__)
 

@@ -40,25 +40,19 @@ from collections import Counter
 from collections.abc import Callable, Mapping
 from typing import Any, get_args
 
-from companion.daemon.machine import (
-    Action,
-    Arm,
-    RequestStreams,
-    SetMode,
-    State,
-    Takeoff,
-)
-from companion.daemon.vehicle import PoseRateWatch, UpdateSignal, VehicleBasics
+from companion.commands import Action, Arm, RequestStreams, SetMode, State, Takeoff
 from companion.errors import LinkError
 from companion.estimate import Drop, Estimate, fold_checked
 from companion.mavlink import events as ev
 from companion.mavlink import px4
-from companion.mavlink.autopilot import AutopilotName, Flavour, flavour_by_name
+from companion.mavlink.autopilot import flavour_by_name
+from companion.mavlink.flavour import AutopilotName, Flavour
 from companion.mavlink.px4 import PX4
 from companion.mavlink.url import LinkUrl
 from companion.mavsdk_backend.convert import mavsdk_url, ned_to_heading_frame, px4_custom_mode
 from companion.ratelimit import RateLimitedLogger
 from companion.types import FloatArray, VelocityCommand, vec3
+from companion.vehiclelink import PoseRateWatch, UpdateSignal, VehicleBasics
 
 logger = logging.getLogger(__name__)
 

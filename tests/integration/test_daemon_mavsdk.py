@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 from flying import flight, setpoints_received, until
 
-from companion.daemon.machine import State
+from companion.commands import State
 from sitl_mock.threaded import ThreadedMockVehicle
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]

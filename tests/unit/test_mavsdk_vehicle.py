@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from companion.daemon.machine import SetMode, State
+from companion.commands import SetMode, State
 from companion.mavlink.url import parse_url
 from companion.mavsdk_backend.vehicle import MavsdkVehicle
 from companion.types import VelocityCommand, vec3

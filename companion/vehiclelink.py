@@ -19,7 +19,7 @@ from typing import Protocol
 
 from companion.commands import Action, SafeAction, State
 from companion.estimate import Estimate
-from companion.mavlink.autopilot import Flavour
+from companion.mavlink.flavour import Flavour
 from companion.types import FloatArray, VelocityCommand
 
 
