@@ -47,11 +47,14 @@ case "$cmd" in
     fi
     # The whole suite: the unit tests (CPU-bound, no real-time flights) run beside the
     # real-time flights, which mostly wait on the clock; on 2 cores that saves their ~3 minutes.
+    # The flights themselves use about a third of a core each, so two pytest-xdist workers fly
+    # them two at a time (each test alone in its worker, on its own free ports; a worker that
+    # runs dry takes queued tests from the other).
     # Their report is printed after the flights'.
     unit_log=$(mktemp)
     .venv/bin/pytest tests/unit -q >"$unit_log" 2>&1 &
     unit_pid=$!
-    .venv/bin/pytest --ignore=tests/unit
+    .venv/bin/pytest --ignore=tests/unit -n 2 --dist worksteal
     check $? "tests outside tests/unit"; rest_rc=$?
     wait "$unit_pid"
     check $? "tests/unit"; unit_rc=$?
