@@ -77,9 +77,15 @@ async def test_loop_ticks_at_its_rate_until_stopped() -> None:
 
     await asyncio.wait_for(loop.run(tick, stop), timeout=5.0)
     assert len(timings) == 20
-    assert [t.index for t in timings] == list(range(20))
-    gaps = [b.deadline_s - a.deadline_s for a, b in itertools.pairwise(timings)]
-    assert all(g == pytest.approx(0.005) for g in gaps)
+    # Every tick on the 5 ms grid, in order. A tick woken more than a period late (a busy
+    # machine: the suite flies beside these tests) skips the deadlines it missed instead of
+    # bursting, so an index may jump, but only past deadlines that were really missed.
+    assert timings[0].index == 0
+    for a, b in itertools.pairwise(timings):
+        assert b.index > a.index
+        assert b.deadline_s - a.deadline_s == pytest.approx(0.005 * (b.index - a.index))
+        if b.index > a.index + 1:
+            assert b.wake_s >= a.deadline_s + 0.005 * (b.index - a.index - 1) - 1e-9
 
 
 # -- phase lock --------------------------------------------------------------------------------
