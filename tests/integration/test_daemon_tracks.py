@@ -130,9 +130,8 @@ def expected_reasons(payloads: list[bytes]) -> set[str]:
     return reasons
 
 
-def test_px4_flies_sec41_with_obstacles_only_over_zenoh_without_collision(tmp_path: Path) -> None:
-    result = run_demo(SEC41, "px4", out_dir=tmp_path, timeout_s=60.0)
-    assert_clean_arrival(result)
+def assert_tracks_flowed(result: Any) -> None:
+    """Every track the daemon ingested was accepted; our own state echo was dropped unseen."""
     tracks = result.daemon.tracks
     assert tracks is not None
     table, transport = tracks["table"], tracks["transport"]
@@ -142,6 +141,16 @@ def test_px4_flies_sec41_with_obstacles_only_over_zenoh_without_collision(tmp_pa
     assert transport["ignored"] > 50 and tracks["publish_errors"] == 0
     assert transport["ingested"] == table["accepted"]
     assert result.report["tracks"]["sent"] > 300 and result.report["tracks"]["put_errors"] == 0
+
+
+# Opt-in (suite time): the noisy PX4 flight below makes the same assertions on the same
+# scenario and personality (its faults are on the mock's side of the link), and ArduPilot flies
+# it clean by default beside a fuzzing peer.
+@pytest.mark.slow
+def test_px4_flies_sec41_with_obstacles_only_over_zenoh_without_collision(tmp_path: Path) -> None:
+    result = run_demo(SEC41, "px4", out_dir=tmp_path, timeout_s=60.0)
+    assert_clean_arrival(result)
+    assert_tracks_flowed(result)
 
 
 def test_ardupilot_flies_sec41_over_zenoh_while_a_peer_fuzzes_the_obstacle_keys() -> None:
@@ -168,9 +177,11 @@ def test_ardupilot_flies_sec41_over_zenoh_while_a_peer_fuzzes_the_obstacle_keys(
     assert fuzzer.sent > 0
 
 
-def test_noisy_delayed_and_dropped_tracks_still_avoid_every_obstacle(tmp_path: Path) -> None:
+def test_noisy_delayed_and_dropped_tracks_still_avoid_every_obstacle() -> None:
     # One flight with all three faults at once (runtime budget): 200 ms delay, 20 % drops,
-    # 5 cm position noise sent with its covariance.
+    # 5 cm position noise sent with its covariance. The faults act before the mock's send, so
+    # whatever reaches the daemon is valid and must be accepted: the clean flight's counters
+    # hold here too.
     radii: dict[str, float] = {}
     flying: list[Daemon] = []
 
@@ -183,7 +194,6 @@ def test_noisy_delayed_and_dropped_tracks_still_avoid_every_obstacle(tmp_path: P
     result = run_demo(
         SEC41,
         "px4",
-        out_dir=tmp_path,
         timeout_s=60.0,
         mock_args=["--track-delay-ms", "200", "--track-drop", "0.2", "--track-noise-m", "0.05",
                    "--seed", "11"],
@@ -193,9 +203,7 @@ def test_noisy_delayed_and_dropped_tracks_still_avoid_every_obstacle(tmp_path: P
     assert_clean_arrival(result)
     mock_tracks = result.report["tracks"]
     assert 0.15 < mock_tracks["dropped"] / mock_tracks["offered"] < 0.25
-    tracks = result.daemon.tracks
-    assert tracks is not None
-    assert tracks["rejected"] == 0, tracks["table"]  # 200 ms is well within max_latency_s
+    assert_tracks_flowed(result)  # nothing rejected: 200 ms is well within max_latency_s
     # 3 sigma of the 5 cm noise inflate every radius (object radii 0.5, 0.6, 0.4 m).
     assert radii == pytest.approx(
         {"sim/sphere-1": 0.65, "sim/sphere-2": 0.75, "sim/sphere-3": 0.55}
