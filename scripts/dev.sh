@@ -49,12 +49,12 @@ case "$cmd" in
     # real-time flights, which mostly wait on the clock; on 2 cores that saves their ~3 minutes.
     # The flights themselves use about a third of a core each, so two pytest-xdist workers fly
     # them two at a time (each test alone in its worker, on its own free ports; a worker that
-    # runs dry takes queued tests from the other).
-    # Their report is printed after the flights'.
+    # runs dry takes queued tests from the other). The 20 slowest are listed: the suite's
+    # budget (~10 minutes) is kept by looking at them. The unit report is printed after theirs.
     unit_log=$(mktemp)
     .venv/bin/pytest tests/unit -q >"$unit_log" 2>&1 &
     unit_pid=$!
-    .venv/bin/pytest --ignore=tests/unit -n 2 --dist worksteal
+    .venv/bin/pytest --ignore=tests/unit -n 2 --dist worksteal --durations=20
     check $? "tests outside tests/unit"; rest_rc=$?
     wait "$unit_pid"
     check $? "tests/unit"; unit_rc=$?
