@@ -45,7 +45,7 @@ import numpy as np
 from companion.control.base import ControlLaw, VehicleLimits
 from companion.control.keepin import KeepIn, Plane
 from companion.control.registry import build_law
-from companion.control.safety import set_filter_tau
+from companion.control.safety import SafetyParams, set_filter_tau
 from companion.escape import escape_oracle
 from companion.ident import ResponseModel
 from companion.scenario import Circle, Linear, Motion, ScriptedObstacle, Static, obstacles_at
@@ -399,6 +399,14 @@ IDENTIFYING = "default_ident"
 """The default law flying with identification (`companion.ident`), as the daemon does."""
 TOLD_TRUTH = "default_truth"
 """The default law told the plant's horizontal tau and its delay (the best case)."""
+#: Campaign-only variants of the default's obstacle prediction, to measure what it does
+#: (arrival, collisions, compute) side by side with the default in one run.
+PREDICTION_VARIANTS: dict[str, SafetyParams] = {
+    # Constant-velocity obstacles: the default before its acceleration estimate.
+    "default_cv": SafetyParams(obstacle_accel_max_m_s2=0.0),
+    # The estimate used as it is, without the turn factor (`safety.turn_factor`).
+    "default_raw": SafetyParams(obstacle_accel_horizon_s=0.0),
+}
 
 
 def sim_config(
@@ -453,7 +461,8 @@ def run_one(
 
     Args:
         scenario: What to fly.
-        law: A name of `registry.available_laws`, `registry.baseline_laws` or `NO_KEEP_IN`.
+        law: A name of `registry.available_laws`, `registry.baseline_laws`, `NO_KEEP_IN`,
+            `IDENTIFYING`, `TOLD_TRUTH` or `PREDICTION_VARIANTS`.
         plant: A name of `PLANTS`.
         max_duration_s: Flight budget.
         clock: If given (e.g. ``time.perf_counter``), each control step is timed on it.
@@ -470,6 +479,9 @@ def run_one(
         elif isinstance(model, LaggedPlant):
             response = ResponseModel.known(model.tau_s, model.delay_s, tau_v_s=model.tau_v_s)
             set_filter_tau(control, model.tau_s)
+    elif law in PREDICTION_VARIANTS:
+        safety = PREDICTION_VARIANTS[law]
+        control = build_law("default", CAMPAIGN_LIMITS, safety=safety, keep_in=scenario.keep_in)
     else:
         control = build_law(law, CAMPAIGN_LIMITS, keep_in=scenario.keep_in)
     timed = _Timed(control, clock) if clock is not None else None

@@ -268,7 +268,7 @@ class KernelLaw:
                 prm, kin = packed.tolist(), planes
             self._prm, self._kin = prm, kin
         yaw, goal_yaw = float(state.yaw_rad), float(goal.yaw_rad)
-        accel = self._obstacle_accel(memory, obstacles, dt_s)
+        accel, estimate = self._obstacle_accel(memory, obstacles, dt_s)
         if self.backend == "compiled":
             oa: Any = np.array(accel, dtype=np.float64)
             out: Any = np.empty(kernel.N_OUT)
@@ -333,14 +333,18 @@ class KernelLaw:
         command = VelocityCommand(vel_cmd, float(out[kernel.O_YAW_RATE]))
         return (
             ControlOutput(command, diag),
-            self._next_memory(bool(code & kernel.CAPTURED_BIT), memory, obstacles, accel),
+            self._next_memory(bool(code & kernel.CAPTURED_BIT), memory, obstacles, estimate),
         )
 
     def _obstacle_accel(
         self, memory: HolonomicMemory, obstacles: Obstacles, dt_s: float
-    ) -> list[float]:
-        """The obstacles' accelerations the filter assumes, flat (3 m): none here (zeros)."""
-        return [0.0] * (3 * obstacles.count)
+    ) -> tuple[list[float], list[float]]:
+        """The obstacles' accelerations the filter's rows assume and the estimate to remember.
+
+        Both flat (3 m); none here (zeros).
+        """
+        zeros = [0.0] * (3 * obstacles.count)
+        return zeros, zeros
 
     def _next_memory(
         self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: list[float]

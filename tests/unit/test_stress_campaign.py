@@ -172,3 +172,41 @@ def test_a_fast_circling_obstacle_hits_the_constant_velocity_filter_but_not_the_
     assert campaign.is_avoidable(sc, "lagged")
     res = simulate(DefaultLaw(None, None, lim), sc.start, sc.goal, sc.obstacles, cfg).summary
     assert res.collisions == 0 and res.min_clearance_m > 0.5
+
+
+def test_turn_factor_matches_the_circle_at_the_horizon():
+    import math
+
+    from companion.control.safety import turn_factor
+
+    # A straight-line acceleration, or an obstacle too slow to turn: all of it.
+    assert turn_factor((2.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1.3) == 1.0
+    assert turn_factor((0.0, 5.0, 0.0), (1e-4, 0.0, 0.0), 1.3) == 1.0
+    # 3 m/s on a 1.5 m circle: w = 2 rad/s, x = w T = 2.6 (under half a turn). The scaled
+    # prediction is exactly as far off the straight line at T as the circle.
+    v, w, horizon = 3.0, 2.0, 1.3
+    f = turn_factor((0.0, v * w, 0.0), (v, 0.0, 0.0), horizon)
+    circle = (v / w) * (1.0 - math.cos(w * horizon))
+    assert math.isclose(f * 0.5 * v * w * horizon**2, circle, rel_tol=1e-12)
+    # Beyond half a turn: as far as the circle ever gets (2 r), continuous at x = pi.
+    f_far = turn_factor((0.0, v * w, 0.0), (v, 0.0, 0.0), 3.0)
+    assert math.isclose(f_far * 0.5 * v * w * 3.0**2, 2.0 * v / w, rel_tol=1e-12)
+    t_half = math.pi / w
+    below = turn_factor((0.0, v * w, 0.0), (v, 0.0, 0.0), t_half * (1 - 1e-9))
+    above = turn_factor((0.0, v * w, 0.0), (v, 0.0, 0.0), t_half * (1 + 1e-9))
+    assert math.isclose(below, 4.0 / math.pi**2, rel_tol=1e-6)
+    assert math.isclose(above, 4.0 / math.pi**2, rel_tol=1e-6)
+    # Only the part across the velocity turns it.
+    assert turn_factor((1.0, v * w, 0.0), (v, 0.0, 0.0), horizon) == f
+
+
+def test_the_turn_factor_lets_the_default_reach_past_a_fast_circling_sphere():
+    # Stress scenario 30 of seed 0 (lagged): with the raw second-order prediction
+    # (obstacle_accel_horizon_s = 0) the rows hold the vehicle more than 1.5 m off the circling
+    # sphere for the whole 45 s, the goal never reached although the sphere never comes
+    # within 1.4 m of it; the default (T = 1.3 s) reaches it, without contact.
+    sc = campaign.generate_stress_scenario(0, 30)
+    res = campaign.run_one(sc, "default_raw", "lagged").summary
+    assert not res.reached and res.collisions == 0 and res.min_clearance_m > 1.5
+    res = campaign.run_one(sc, "default", "lagged").summary
+    assert res.reached and res.collisions == 0 and res.min_clearance_m > 0.5
