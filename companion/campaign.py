@@ -404,7 +404,7 @@ TOLD_TRUTH = "default_truth"
 PREDICTION_VARIANTS: dict[str, SafetyParams] = {
     # Constant-velocity obstacles: the default before its acceleration estimate.
     "default_cv": SafetyParams(obstacle_accel_max_m_s2=0.0),
-    # The estimate used as it is, without the turn factor (`safety.turn_factor`).
+    # The estimate used as it is, without the turn factor (`kernel.turn_factor`).
     "default_raw": SafetyParams(obstacle_accel_horizon_s=0.0),
 }
 

@@ -174,6 +174,38 @@ def lag_rows(rows: Any, count: int, vel: Any, tau_s: float) -> None:
         rows[j + 3] = rows[j] * vx + rows[j + 1] * vy + rows[j + 2] * vz - tau_s * rows[j + 3]
 
 
+def turn_factor(
+    ax: float, ay: float, az: float, vx: float, vy: float, vz: float, horizon_s: float
+) -> float:
+    """How much of a turning obstacle's acceleration the filter's rows use (0 to 1).
+
+    An obstacle at speed v whose acceleration has a part a_perp across its velocity turns at
+    w = |a_perp| / v, on a circle of radius v / w. After t it is (v / w)(1 - cos wt) off the
+    straight line, never more than 2 v / w (half a turn); the constant-acceleration
+    prediction says v w t^2 / 2, growing without bound. Scaling the acceleration by the ratio
+    of the two at the horizon T, x = w T:
+
+        f = 2 (1 - cos x) / x^2 = sinc^2(x / 2)   for x <= pi,   4 / x^2 beyond
+
+    makes the prediction as far off the line at T as the circle is (beyond half a turn: as
+    far as the circle ever gets; 4 / pi^2 = 0.405 at half a turn). A straight-line
+    acceleration (a_perp = 0), or an obstacle too slow to have a turn rate, keeps all of it.
+    Called by `safety.DefaultLaw` on its estimate, once per obstacle and tick (plain Python).
+    """
+    v2 = vx * vx + vy * vy + vz * vz
+    if v2 < 1e-6:
+        return 1.0
+    along = ax * vx + ay * vy + az * vz
+    across2 = ax * ax + ay * ay + az * az - along * along / v2
+    x = math.sqrt(max(0.0, across2) / v2) * horizon_s
+    if x < 1e-6:
+        return 1.0
+    if x <= math.pi:
+        s = math.sin(0.5 * x) / (0.5 * x)
+        return s * s
+    return 4.0 / (x * x)
+
+
 def sphere_rows(
     p: Any, vel: Any, op: Any, ov: Any, oa: Any, rad: Any, prm: Any, rows: Any, k: int
 ) -> int:

@@ -32,7 +32,6 @@ functions in Python after any other law.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Generic, TypeVar
 
@@ -89,7 +88,8 @@ class SafetyParams:
             differences that estimate it (tracks update slower than the loop: their velocity
             steps become the average acceleration over this time, not a spike).
         obstacle_accel_horizon_s: Horizon T over which the rows' second-order prediction is
-            made to agree with a turning obstacle (`turn_factor`); 0 uses the estimate as it is.
+            made to agree with a turning obstacle (`kernel.turn_factor`); 0 uses the estimate
+            as it is.
             The constant-acceleration prediction of an obstacle turning at rate w drifts off
             its circle after a fraction of a turn (at 2-3 m/s on a 1-2 m circle, w ~ 2 rad/s),
             and the rows then hold the vehicle 1-2 m off a sphere circling near the goal for
@@ -212,7 +212,7 @@ class DefaultLaw(KernelLaw):
 
         An obstacle new this tick (or any, after a change of ids or count, or from a memory
         without history) gets zero; the estimate is clipped to ``obstacle_accel_max_m_s2``.
-        The rows get it scaled by `turn_factor` (``obstacle_accel_horizon_s``), the memory
+        The rows get it scaled by `kernel.turn_factor` (``obstacle_accel_horizon_s``), the memory
         keeps it unscaled. Plain floats: a few microseconds per tick for a few obstacles.
 
         Returns:
@@ -247,7 +247,7 @@ class DefaultLaw(KernelLaw):
                 ax, ay, az = ax * amax / norm, ay * amax / norm, az * amax / norm
             acc[j], acc[j + 1], acc[j + 2] = ax, ay, az
             if horizon > 0.0:
-                f = turn_factor((ax, ay, az), vel[j : j + 3], horizon)
+                f = kernel.turn_factor(ax, ay, az, vel[j], vel[j + 1], vel[j + 2], horizon)
                 rows[j], rows[j + 1], rows[j + 2] = ax * f, ay * f, az * f
         return rows, acc
 
@@ -256,37 +256,6 @@ class DefaultLaw(KernelLaw):
     ) -> FilterMemory:
         vel = tuple(obstacles.vel_ned_m_s.ravel().tolist())
         return FilterMemory(captured, obstacles.ids, vel, tuple(accel))
-
-
-def turn_factor(acc: Sequence[float], vel: Sequence[float], horizon_s: float) -> float:
-    """How much of a turning obstacle's acceleration the rows use (0 to 1; 0.405 at half a turn).
-
-    An obstacle at speed v whose acceleration has a part a_perp across its velocity turns at
-    w = |a_perp| / v, on a circle of radius v / w. After t it is (v / w)(1 - cos wt) off the
-    straight line, never more than 2 v / w (half a turn); the constant-acceleration
-    prediction says v w t^2 / 2, growing without bound. Scaling the acceleration by the ratio
-    of the two at the horizon T, x = w T:
-
-        f = 2 (1 - cos x) / x^2 = sinc^2(x / 2)   for x <= pi,   4 / x^2 beyond
-
-    makes the prediction as far off the line at T as the circle is (beyond half a turn: as
-    far as the circle ever gets). A straight-line acceleration (a_perp = 0), or an obstacle
-    too slow to have a turn rate, keeps all of it (f = 1).
-    """
-    ax, ay, az = acc
-    vx, vy, vz = vel
-    v2 = vx * vx + vy * vy + vz * vz
-    if v2 < 1e-6:
-        return 1.0
-    along = ax * vx + ay * vy + az * vz
-    across2 = ax * ax + ay * ay + az * az - along * along / v2
-    x = math.sqrt(max(0.0, across2) / v2) * horizon_s
-    if x < 1e-6:
-        return 1.0
-    if x <= math.pi:
-        s = math.sin(0.5 * x) / (0.5 * x)
-        return s * s
-    return 4.0 / (x * x)
 
 
 @dataclass(frozen=True, slots=True)

@@ -177,7 +177,10 @@ def test_a_fast_circling_obstacle_hits_the_constant_velocity_filter_but_not_the_
 def test_turn_factor_matches_the_circle_at_the_horizon():
     import math
 
-    from companion.control.safety import turn_factor
+    from companion.control.kernel import turn_factor as tf
+
+    def turn_factor(a, v, horizon):
+        return tf(*a, *v, horizon)
 
     # A straight-line acceleration, or an obstacle too slow to turn: all of it.
     assert turn_factor((2.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1.3) == 1.0
