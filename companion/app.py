@@ -42,7 +42,7 @@ from companion.commands import AutopilotTraits, State
 from companion.config.mission import Mission
 from companion.config.service import status_socket_path
 from companion.control.base import ControlLaw, VehicleLimits
-from companion.control.holonomic import HolonomicMemory
+from companion.control.holonomic import HolonomicMemory, KernelLaw
 from companion.control.safety import filter_tau_s, set_filter_tau
 from companion.daemon.goals import resolve_goals
 from companion.daemon.limits import command_for
@@ -70,6 +70,12 @@ from companion.geodesy import GeoOrigin
 from companion.geometry import (
     Geofence,
     closest_clearance,
+)
+from companion.ident import (
+    EstimateDrift,
+    drift_correction,
+    hold_position,
+    obstacle_free,
 )
 from companion.loop import FixedRateLoop
 from companion.mavlink.link import Backoff
@@ -106,6 +112,10 @@ from companion.types import (
 from companion.vehiclelink import VehicleLink
 
 logger = logging.getLogger(__name__)
+
+HOLD_POSITION_MAX_OFFSET_M = 0.5
+"""A holding setpoint's position lies at most this far from the vehicle (on PX4 its position
+gain, 0.95 1/s, adds at most 0.48 m/s to the law's command)."""
 
 """How often the track counters are logged at INFO while tracks are used."""
 _LINK_LOG_PERIOD_S = 10.0
@@ -354,6 +364,11 @@ class Daemon:
             self.limits.tau_s if configured_tau is None else configured_tau
         )
         self._applied_tau_s = self.response.model.tau_s
+        # The autopilot's position estimate against its velocity estimate (the hold's drift).
+        self._drift = EstimateDrift()
+        self._drift_pose_s = math.nan
+        # Set by a holding tick with no obstacle that matters: the setpoint's position is it.
+        self._hold_goal_ned_m: FloatArray | None = None
         self._next_ident_s = -math.inf
         self._ident_warned = False
         self._scripted = mission_obstacles(mission)
@@ -471,6 +486,7 @@ class Daemon:
             return
         rebooted = self._saw_reboot()
         est = v.estimate
+        self._observe_drift(est, rebooted)
         # The pose is complete when the later of position and attitude is in; the phase lock
         # aims the next deadlines just after that (it ignores a stamp it has already seen).
         self.loop.observe_pose(max(est.pose_rx_s, est.attitude_rx_s))
@@ -480,12 +496,15 @@ class Daemon:
         snap = self.obstacles.snapshot(now)
         vstate = est.vehicle_state()
         output, finite = None, True
+        self._hold_goal_ned_m = None
         if self.memory.state in (State.NAVIGATING, State.HOLDING) and vstate and goal is not None:
             # The command takes effect after the autopilot's delay: the law sees that instant.
             ahead, obstacles_ahead = self.response.predict(vstate, snap.obstacles, now)
             # ...and its goal term the point the vehicle coasts to (no overshoot, no ringing).
-            law_goal = self.response.lead_goal(goal, ahead)
+            law_goal = self.response.lead_goal(goal, ahead, self._lead_drift())
             output, finite = self._control(ahead, obstacles_ahead, law_goal)
+            if finite and output is not None:
+                output = self._correct(output, vstate, goal, snap)
         obs = observe(
             now, est, self._link_view(), snap, goal, goals_ready=goals is not None,
             freshness=self._freshness, rebooted=rebooted, fence=self.fence,
@@ -500,6 +519,8 @@ class Daemon:
         )
         if entered_nav and vstate is not None and goals:
             self._law_memory = self.law.initial_memory(vstate, goals[self.memory.goal_index])
+        if decision.setpoint != Setpoint.CONTROL or self.memory.state != State.HOLDING:
+            self._hold_goal_ned_m = None  # the goal position only for the law's holding command
         command, clipped = command_for(
             decision.setpoint, output if finite else None, self.limits,
             self.mission.config.control.climb_speed_m_s,
@@ -512,6 +533,59 @@ class Daemon:
             _Tick(timing, before, decision, obs, snap, goals, goal, vstate, output, command,
                   clipped, sent_s)
         )  # fmt: skip
+
+    def _observe_drift(self, est: Estimate, rebooted: bool) -> None:
+        """Feed each new pose (its own stamp) to the drift estimate; forget it on a reboot."""
+        if rebooted:
+            self._drift.reset()
+        if est.pos_ned_m is None or est.vel_ned_m_s is None:
+            return
+        if est.pose_time_boot_s != self._drift_pose_s:
+            self._drift_pose_s = est.pose_time_boot_s
+            self._drift.observe(est.pose_time_boot_s, est.pos_ned_m, est.vel_ned_m_s)
+
+    def _lead_drift(self) -> FloatArray | None:
+        """The drift the lead adds to the velocity (capped); None without the correction.
+
+        Always, obstacles or not: the lead only moves the law's goal point, and the safety
+        filter judges the command that comes of it.
+        """
+        cfg = self.mission.config.identification
+        if not (cfg.correct_drift and self._drift.valid):
+            return None
+        return self._drift.capped(cfg.max_drift_correction_m_s)
+
+    def _correct(
+        self, output: ControlOutput, vstate: VehicleState, goal: Goal, snap: ObstacleSnapshot
+    ) -> ControlOutput:
+        """The law's command, with the estimate's drift taken off; holding, the nose held.
+
+        The drift only where no obstacle matters (`drift_correction` decides from the law's
+        phase, the filter's limits and the clearance); the safety filter's command is sent as is.
+        """
+        cfg = self.mission.config.identification
+        cmd, diag = output.command, output.diagnostics
+        vel, yaw_rate = cmd.vel_ned_m_s, cmd.yaw_rate_rad_s
+        holding = self.memory.state == State.HOLDING
+        if holding and isinstance(self.law, KernelLaw) and diag.phase == "navigate":
+            # Released (0.3 m) the law steers the nose along its command; on PX4 SIH that swung
+            # the yaw at 1.5 rad/s round the hold, and SIH's heading estimate went 14 deg off.
+            yaw_rate = self.law.goal_yaw_rate(vstate, goal)
+        closest = closest_clearance(vstate.pos_ned_m, snap.obstacles)
+        clearance = closest[1] if closest is not None else math.inf
+        if cfg.correct_drift:
+            correction = drift_correction(
+                self._drift, diag.phase, diag.limits_active, clearance,
+                min_clearance_m=cfg.drift_min_clearance_m, max_m_s=cfg.max_drift_correction_m_s,
+            )  # fmt: skip
+            vel = vel - correction
+        if (
+            holding
+            and self.mission.config.control.hold_goal_position
+            and obstacle_free(diag.phase, diag.limits_active, clearance, cfg.drift_min_clearance_m)
+        ):
+            self._hold_goal_ned_m = goal.pos_ned_m
+        return ControlOutput(VelocityCommand(vel, yaw_rate), diag)
 
     def _link_failed(self, now_s: float) -> bool:
         """End the run on a fatal link error or when no autopilot answered in time."""
@@ -718,8 +792,11 @@ class Daemon:
         if c.setpoint != "position_velocity" or est.pos_ned_m is None or est.vel_ned_m_s is None:
             return None
         age_s = min(max(now_s - est.pose_rx_s, 0.0), 0.1)
-        ahead_m = command.vel_ned_m_s * c.setpoint_lookahead_s
-        return est.pos_ned_m + est.vel_ned_m_s * age_s + ahead_m
+        here = est.pos_ned_m + est.vel_ned_m_s * age_s
+        if self._hold_goal_ned_m is not None:
+            # Holding, no obstacle that matters: the autopilot's own position loop on the goal.
+            return hold_position(here, self._hold_goal_ned_m, HOLD_POSITION_MAX_OFFSET_M)
+        return here + command.vel_ned_m_s * c.setpoint_lookahead_s
 
     def _telemetry(
         self, now_s: float, goal_distance_m: float, snap: ObstacleSnapshot

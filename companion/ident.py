@@ -559,6 +559,7 @@ class ResponseModel:
         )
         if not self._warned and slowest > self.warn_ratio * self.configured_tau_s:
             self._warned = True
+
             def s(x: float) -> str:
                 return f"{x:.2f} s" if math.isfinite(x) else "not identified"
 
@@ -570,7 +571,7 @@ class ResponseModel:
             )
         return self.model
 
-    def lead_goal(self, goal: Goal, state: VehicleState) -> Goal:
+    def lead_goal(self, goal: Goal, state: VehicleState, drift_ned_m_s: Vec | None = None) -> Goal:
         """``goal`` moved back by the identified lag times the velocity (per axis group).
 
         A law designed for a vehicle that meets its command at once (the holonomic BLF: its
@@ -579,6 +580,10 @@ class ResponseModel:
         Seeing the goal at g - tau v, the law's goal term acts on p + tau v - g, the point the
         vehicle coasts to, which gives tau s^2 + (1 + k tau) s + k: damping >= 1 for every k
         and tau. Each group's identified tau once confident, the configured one until then.
+
+        ``drift_ned_m_s`` (`EstimateDrift`): the velocity is the one the position really moves
+        at, the estimate's plus its drift. The estimate alone, off by up to 0.9 m/s on PX4 SIH,
+        put that error into the command at gain k tau (2.1 at tau 1.6 s) and held 0.8 m off.
         """
         m = self.model
         if not self.lead:
@@ -586,6 +591,8 @@ class ResponseModel:
         tau_h = m.tau_h_s if math.isfinite(m.tau_h_s) else self.configured_tau_s
         tau_v = m.tau_v_s if math.isfinite(m.tau_v_s) else self.configured_tau_s
         v = state.vel_ned_m_s
+        if drift_ned_m_s is not None:
+            v = v + np.asarray(drift_ned_m_s, dtype=np.float64)
         shift = np.array((tau_h * float(v[0]), tau_h * float(v[1]), tau_v * float(v[2])))
         return Goal(goal.pos_ned_m - shift, goal.yaw_rad)
 
@@ -662,3 +669,148 @@ def identify_series(
     for t, u, v, f in zip(t_s, cmd_vel_ned_m_s, vel_ned_m_s, followed, strict=True):
         ident.update(t, u, v, f)
     return ident.estimate()
+
+
+# -- the autopilot's estimate: does its velocity agree with its own position? ------------------
+
+#: Law phases in which the drift correction may act: no escape, no yield to an obstacle.
+_CORRECTABLE_PHASES = frozenset({"navigate", "captured"})
+#: Limits that mean the safety filter (obstacle zones, floor, fence) or the acceleration clip
+#: changed the command: then the command is the filter's, and nothing is added to it.
+_FILTER_LIMITS = frozenset({"cbf", "accel"})
+
+
+class EstimateDrift:
+    """How far the autopilot's own position estimate moves beyond its velocity estimate, m/s.
+
+    An autopilot's velocity loop makes its *estimated* velocity follow the setpoint. Where that
+    estimate is off (PX4 SIH: its IMU noise with GPS velocity weighted at 0.4 m/s, the velocity
+    estimate 0.3-0.9 m/s off the truth for seconds, the position estimate held to GPS), the
+    vehicle flies setpoint + error, and the position it reports drifts away from the setpoint's
+    integral: ``drift = d(pos)/dt - vel`` over the last ``window_s`` of poses, both from the
+    same LOCAL_POSITION_NED. A consistent estimate (the mock, ArduCopter's EKF3) gives about 0.
+
+    Pure: ``observe`` takes the pose's own time stamp (the sender's clock). Bounded: the poses
+    of the last ``window_s``. A step in the position beyond ``max_drift_m_s`` (an estimator
+    reset, a reboot) restarts the window instead of reading as drift.
+    """
+
+    def __init__(self, window_s: float = 0.5, max_drift_m_s: float = 2.0) -> None:
+        self.window_s = window_s
+        self.max_drift_m_s = max_drift_m_s
+        check_params(self, positive=("window_s", "max_drift_m_s"))
+        self._t: list[float] = []
+        self._p: list[FloatArray] = []
+        self._v: list[FloatArray] = []
+        self._drift: FloatArray = np.zeros(3)
+        self._valid = False
+
+    def reset(self) -> None:
+        """Forget every pose (a reboot, a new flight)."""
+        self._t.clear()
+        self._p.clear()
+        self._v.clear()
+        self._drift = np.zeros(3)
+        self._valid = False
+
+    def observe(self, t_s: float, pos_ned_m: Vec, vel_ned_m_s: Vec) -> None:
+        """One new pose (``t_s`` its own stamp); an old or repeated stamp is ignored."""
+        p = np.asarray(pos_ned_m, dtype=np.float64)
+        v = np.asarray(vel_ned_m_s, dtype=np.float64)
+        if not (math.isfinite(t_s) and np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return
+        if self._t and t_s <= self._t[-1]:
+            if t_s < self._t[-1] - 1.0:
+                self.reset()  # the sender's clock went back: a reboot
+            else:
+                return
+        if self._t:
+            dt = t_s - self._t[-1]
+            step = float(np.linalg.norm(p - self._p[-1] - 0.5 * (v + self._v[-1]) * dt))
+            if dt > self.window_s or step > self.max_drift_m_s * max(dt, 0.02):
+                self.reset()  # a gap or a jump of the estimate: not drift
+        self._t.append(t_s)
+        self._p.append(p)
+        self._v.append(v)
+        while len(self._t) > 2 and self._t[1] <= t_s - self.window_s:
+            del self._t[0], self._p[0], self._v[0]
+        span = t_s - self._t[0]
+        if span < 0.5 * self.window_s:
+            self._valid = False
+            return
+        travelled = np.zeros(3)
+        for i in range(1, len(self._t)):
+            travelled += 0.5 * (self._v[i] + self._v[i - 1]) * (self._t[i] - self._t[i - 1])
+        drift = (self._p[-1] - self._p[0] - travelled) / span
+        self._valid = bool(np.linalg.norm(drift) <= self.max_drift_m_s)
+        self._drift = drift if self._valid else np.zeros(3)
+
+    @property
+    def valid(self) -> bool:
+        """True once the window holds enough poses (and the last estimate was plausible)."""
+        return self._valid
+
+    @property
+    def drift_ned_m_s(self) -> FloatArray:
+        """d(pos)/dt - vel over the window, NED m/s (zeros until `valid`)."""
+        return self._drift.copy()
+
+    def capped(self, max_m_s: float) -> FloatArray:
+        """`drift_ned_m_s`, its norm at most ``max_m_s``."""
+        d = self._drift.copy()
+        norm = float(np.linalg.norm(d))
+        if norm > max_m_s:
+            d *= max_m_s / norm
+        return d
+
+
+def obstacle_free(
+    phase: str, limits_active: frozenset[str], clearance_m: float, min_clearance_m: float
+) -> bool:
+    """True when nothing safety-related shapes the law's command this tick.
+
+    The law in its navigate or captured phase (no escape, no yield), the safety filter (zones,
+    floor, fence) and its acceleration clip idle, and no obstacle surface within
+    ``min_clearance_m`` (``clearance_m``: the nearest, inf without obstacles).
+    """
+    return (
+        phase in _CORRECTABLE_PHASES
+        and not limits_active & _FILTER_LIMITS
+        and clearance_m > min_clearance_m
+    )
+
+
+def hold_position(here_ned_m: Vec, goal_ned_m: Vec, max_offset_m: float) -> FloatArray:
+    """The position of a holding setpoint: the goal, at most ``max_offset_m`` from here.
+
+    With the velocity as feed-forward the autopilot adds its own position gain on the goal
+    (PX4 ``MPC_XY_P`` 0.95 1/s, at its own rate, without the link's delay): at most
+    ``max_offset_m`` times that gain on top of the law's command.
+    """
+    here = np.asarray(here_ned_m, dtype=np.float64)
+    offset = np.asarray(goal_ned_m, dtype=np.float64) - here
+    norm = float(np.linalg.norm(offset))
+    if norm > max_offset_m:
+        offset *= max_offset_m / norm
+    return here + offset
+
+
+def drift_correction(
+    drift: EstimateDrift,
+    phase: str,
+    limits_active: frozenset[str],
+    clearance_m: float,
+    *,
+    min_clearance_m: float,
+    max_m_s: float,
+) -> FloatArray:
+    """What to take off the law's command so that the vehicle flies it despite the drift, NED m/s.
+
+    Only while nothing safety-related shapes the command: the law in its navigate or captured
+    phase, the safety filter and the acceleration clip idle, and no obstacle within
+    ``min_clearance_m`` (``clearance_m``: the nearest surface distance, inf without obstacles).
+    Otherwise zeros: the filter stays in charge. At most ``max_m_s`` (the norm).
+    """
+    if not drift.valid or not obstacle_free(phase, limits_active, clearance_m, min_clearance_m):
+        return np.zeros(3)
+    return drift.capped(max_m_s)

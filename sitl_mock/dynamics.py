@@ -48,6 +48,14 @@ class DynamicsParams:
             finite gain this leaves a steady drift downwind (``wind_drag_per_s * tau_s`` times
             the wind speed), as a real vehicle shows before its integrator catches up.
         ground_z_ned_m: Height of the ground in NED (down positive).
+        vel_error_std_m_s: Standard deviation of the autopilot's velocity-estimate error per
+            horizontal axis (``vel_error_z_std_m_s`` vertical): a Gauss-Markov process of
+            correlation time ``vel_error_time_s``, applied by the vehicle. The velocity loop
+            makes the *estimate* follow the setpoint, so the vehicle flies setpoint - error
+            and reports its true velocity + the error through the same lag (the estimate then
+            follows the setpoint with the nominal lag); the reported position stays true. PX4
+            v1.16.2 SIH (EKF2 against its ground truth in a tier hold): 0.13 / 0.27 m/s north /
+            east, 0.16 m/s down, up to 0.98 m/s, correlation 2.0-2.8 s.
     """
 
     tau_s: float = 0.5
@@ -60,8 +68,20 @@ class DynamicsParams:
     gravity_m_s2: float = 9.80665
     wind_drag_per_s: float = 0.1
     ground_z_ned_m: float = 0.0
+    vel_error_std_m_s: float = 0.0
+    vel_error_z_std_m_s: float = 0.0
+    vel_error_time_s: float = 2.5
 
     def __post_init__(self) -> None:
+        for name in ("vel_error_std_m_s", "vel_error_z_std_m_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"DynamicsParams.{name} must be finite and >= 0, got {value}")
+        if not (math.isfinite(self.vel_error_time_s) and self.vel_error_time_s > 0.0):
+            raise ValueError(
+                f"DynamicsParams.vel_error_time_s must be finite and > 0, got "
+                f"{self.vel_error_time_s}"
+            )
         for name in ("tau_s", "max_accel_xy_m_s2", "max_accel_z_m_s2", "max_yaw_rate_rad_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -243,8 +263,12 @@ def attitude_from_accel(
 #: Each personality's response, from the daemon's flight logs on the real SITLs fitted by
 #: ``companion identify`` (README, "Know the vehicle"): PX4 v1.16.2 SIH is slow horizontally
 #: (its default MPC_* jerk and acceleration limits) and quick vertically with little delay;
-#: ArduCopter SITL is quicker horizontally but answers later.
+#: ArduCopter SITL is quicker horizontally but answers later. PX4 SIH's velocity estimate also
+#: wanders off the truth (`DynamicsParams.vel_error_std_m_s`; ArduCopter SITL's EKF3 does not
+#: show it: its hold stays within 0.04 m).
 PERSONALITY_DYNAMICS: dict[str, DynamicsParams] = {
-    "px4": DynamicsParams(tau_s=1.1, tau_z_s=0.21, delay_s=0.05),
+    "px4": DynamicsParams(
+        tau_s=1.1, tau_z_s=0.21, delay_s=0.05, vel_error_std_m_s=0.2, vel_error_z_std_m_s=0.15
+    ),
     "ardupilot": DynamicsParams(tau_s=0.5, tau_z_s=0.34, delay_s=0.18),
 }

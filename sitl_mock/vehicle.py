@@ -121,6 +121,11 @@ class MockVehicle:
         self.streams = streams.StreamScheduler(rates)
         self._rng = np.random.default_rng(config.seed)
         self._gust = np.zeros(3)
+        # The autopilot's velocity-estimate error: its own stream, so that the other noises
+        # draw as they did before it existed.
+        self._vel_rng = np.random.default_rng([config.seed, 17])
+        self._vel_error = np.zeros(3)
+        self._vel_error_lagged = np.zeros(3)
         self._demands: deque[tuple[float, Demand]] = deque()
         self._tx_faults = FaultInjector(config.faults, Direction.TX)
         self._rx_faults = FaultInjector(config.faults, Direction.RX)
@@ -449,6 +454,31 @@ class MockVehicle:
         old = queue[0][1]
         return Demand(old.vel_ned_m_s, old.yaw_rate_rad_s, demand.motors_on)
 
+    def _estimated(self, demand: Demand) -> Demand:
+        """The demand the vehicle really flies when the velocity loop follows a wrong estimate."""
+        dyn = self.config.dynamics
+        std = np.array([dyn.vel_error_std_m_s] * 2 + [dyn.vel_error_z_std_m_s])
+        if not np.any(std > 0.0):
+            return demand
+        alpha = self._dt_s / dyn.vel_error_time_s
+        self._vel_error += -alpha * self._vel_error + math.sqrt(
+            2 * alpha
+        ) * std * self._vel_rng.standard_normal(3)
+        # The vehicle flies demand - error through its lag, so (the truth + the lagged error)
+        # follows the demand with the nominal lag: that is the estimate the loop controls.
+        tau = np.array([dyn.tau_s] * 2 + [dyn.tau_z_s or dyn.tau_s])
+        self._vel_error_lagged += (self._vel_error - self._vel_error_lagged) * np.minimum(
+            self._dt_s / tau, 1.0
+        )
+        if self._truth.on_ground or not demand.motors_on:
+            return demand  # on the ground the estimator knows it stands still
+        return replace(demand, vel_ned_m_s=demand.vel_ned_m_s - self._vel_error)
+
+    def _reported_vel(self) -> np.ndarray[Any, np.dtype[np.float64]]:
+        if self._truth.on_ground:
+            return self._truth.vel_ned_m_s
+        return self._truth.vel_ned_m_s + self._vel_error_lagged
+
     def _tick(self) -> None:
         self._now_s += self._dt_s
         now = self._now_s
@@ -461,6 +491,7 @@ class MockVehicle:
                 2 * alpha
             ) * self.config.wind_gust_std_m_s * self._rng.standard_normal(3)
             wind = wind + self._gust
+        demand = self._estimated(demand)
         self._truth = step(self._truth, demand, self.config.dynamics, self._dt_s, wind)
         if self.scenario_clock.observe(now, self._truth.pos_ned_m, self._truth.on_ground):
             self.stack.events.append((now, "scenario clock started (vehicle at the start)"))
@@ -527,10 +558,10 @@ class MockVehicle:
                 and self._now_s < self.config.ekf_origin_delay_s
             ):
                 return None  # No EKF origin yet: ArduPilot does not stream local position.
-            return wire.local_position_ned(ms, self._reported_pos(), truth.vel_ned_m_s)
+            return wire.local_position_ned(ms, self._reported_pos(), self._reported_vel())
         if msg_id == streams.GLOBAL_POSITION_INT:
             return wire.global_position_int(
-                ms, self.home, self._reported_pos(), truth.vel_ned_m_s, truth.yaw_rad
+                ms, self.home, self._reported_pos(), self._reported_vel(), truth.yaw_rad
             )
         if msg_id == streams.GPS_RAW_INT:
             return wire.gps_raw_int(usec, self.home, self._reported_pos(), truth.vel_ned_m_s)

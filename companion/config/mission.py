@@ -156,6 +156,14 @@ class ControlConfig(Strict):
             "last position target when the setpoints stop instead of flying the last velocity"
         ),
     )
+    hold_goal_position: bool = Field(
+        default=True,
+        description=(
+            "position_velocity while holding with no obstacle near and the safety filter idle: "
+            "the setpoint's position is the goal (at most 0.5 m from the vehicle), so the "
+            "autopilot's own position loop helps hold it"
+        ),
+    )
     setpoint_lookahead_s: float = Field(
         default=0.0,
         ge=0.0,
@@ -346,6 +354,22 @@ class IdentificationConfig(Strict):
     max_delay_s: float = Field(default=0.4, ge=0.0, le=1.0, description="largest delay fitted")
     memory_s: PositiveFloat = Field(
         default=60.0, le=3600.0, description="half-life of the fit, in seconds of excited flight"
+    )
+
+    correct_drift: bool = Field(
+        default=True,
+        description=(
+            "navigating or holding with no obstacle near and the safety filter idle, take the "
+            "drift of the autopilot's position estimate beyond its velocity estimate off the "
+            "command (PX4 SIH: its velocity estimate is up to 0.9 m/s off for seconds)"
+        ),
+    )
+    drift_min_clearance_m: float = Field(
+        default=2.0, ge=0.0, le=100.0,
+        description="no drift correction with an obstacle surface closer than this",
+    )  # fmt: skip
+    max_drift_correction_m_s: float = Field(
+        default=1.0, gt=0.0, le=5.0, description="largest drift correction (norm)"
     )
 
     def build(self, configured_tau_s: float) -> ResponseModel:

@@ -66,6 +66,7 @@ import numpy as np
 
 from companion.control import kernel
 from companion.control.base import MAX_ABS_INPUT, VehicleLimits, check_params
+from companion.frames import wrap_pi
 from companion.types import (
     ControlOutput,
     Diagnostics,
@@ -243,6 +244,17 @@ class KernelLaw:
         # math.dist scales internally: no overflow for implausible inputs (step rejects them).
         dist = math.dist(state.pos_ned_m.tolist(), goal.pos_ned_m.tolist())
         return HolonomicMemory(captured=bool(dist < self._params.capture_radius_m))
+
+    def goal_yaw_rate(self, state: VehicleState, goal: Goal) -> float:
+        """The captured phase's heading command: to the goal yaw, the law's gain and rate limit.
+
+        The daemon's hold uses it beyond the release radius too, so the nose does not follow a
+        drifting hold's command round the goal.
+        """
+        err = wrap_pi(float(goal.yaw_rad) - float(state.yaw_rad))
+        rmax = self._limits.max_yaw_rate_rad_s
+        rate, _ = kernel.clip_rate(self._params.yaw_gain_per_s * err, rmax)
+        return rate if math.isfinite(rate) else 0.0
 
     def step(
         self,

@@ -57,6 +57,9 @@ identification:
   warn_ratio: 1.5                   # warn once when the vehicle is 1.5x slower than configured
   max_delay_s: 0.4
   memory_s: 60                      # half-life, in seconds of flight with speed changes
+  correct_drift: true               # no obstacle within 2 m, filter idle: take the estimate's
+  drift_min_clearance_m: 2.0        #   drift (position beyond velocity) off the command
+  max_drift_correction_m_s: 1.0
 flight_log: out/sec41_px4.csv       # the whole run, tick by tick (null on a board: use flight_logs)
 flight_logs:                        # one CSV per flight (arming to disarming), oldest deleted
   dir: null                         # null: $LOGS_DIRECTORY under systemd, else off

@@ -70,11 +70,16 @@ def test_a_slow_vehicle_is_identified_in_flight_and_the_filter_flies_on_it(
 GOAL = (-3.0, 2.0, -8.0)  # 8 m east of paper_sec41's start, at its height
 
 
-async def fly_leg_and_hold(lead_goal: bool) -> tuple[float, float, Any]:
-    """The PX4 personality (tau 1.1 s) flies 8 m east and holds 8 s: (overshoot, hold error)."""
+async def fly_leg_and_hold(lead_goal: bool, drift_fix: bool = True) -> tuple[float, float, Any]:
+    """The PX4 personality flies 8 m east and holds 8 s: (overshoot, hold error), ground truth.
+
+    The personality: tau 1.1 s, its velocity estimate off by 0.2 m/s rms (PX4 SIH's EKF2).
+    ``drift_fix``: the drift correction and the goal as the holding setpoint's position.
+    """
     mission = {
         "goals": [{"pos_ned_m": list(GOAL), "tolerance_m": 0.3}],
-        "identification": {"lead_goal": lead_goal},
+        "identification": {"lead_goal": lead_goal, "correct_drift": drift_fix},
+        "control": {"hold_goal_position": drift_fix},
     }
     async with flight("px4", "paper_sec41", mission=mission) as (vehicle, daemon):
         trace: list[tuple[float, np.ndarray]] = []
@@ -100,8 +105,16 @@ async def fly_leg_and_hold(lead_goal: bool) -> tuple[float, float, Any]:
 
 @pytest.mark.asyncio
 async def test_the_px4_personality_arrives_without_overshoot_and_holds_the_goal() -> None:
-    """PX4 SITL overshot by 0.7 m and held 0.3-0.6 m off; the lag-led goal removes both."""
+    """PX4 SITL overshot by 0.7 m and held 0.3-1.0 m off; the lag-led goal and the drift
+    correction (PX4 SIH's velocity estimate wanders, so does the mock's) remove both."""
     past, hold, model = await fly_leg_and_hold(lead_goal=True)
     assert past < 0.15, f"overshot the goal by {past:.2f} m"
     assert hold < 0.15, f"held {hold:.2f} m off the goal"
     assert model.tau_h_s == pytest.approx(1.1, rel=0.15)
+
+
+@pytest.mark.asyncio
+async def test_without_the_drift_correction_the_px4_personality_drifts_off_the_goal() -> None:
+    """The mock shows PX4 SIH's hold problem: the velocity loop follows a wrong estimate."""
+    _past, hold, _model = await fly_leg_and_hold(lead_goal=True, drift_fix=False)
+    assert hold > 0.2, f"held within {hold:.2f} m without the correction: the mock lost the drift"

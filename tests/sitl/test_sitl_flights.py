@@ -112,18 +112,20 @@ def test_reach_goal_among_static_and_moving_obstacles(
     assert clearance > 0.0, f"entered a safety zone: clearance {clearance:.2f} m"
 
 
+@pytest.mark.parametrize("tau_s", [0.4, 1.6], ids=["tau0.4", "tau1.6"])
 def test_hold_goal_within_tolerance(
-    autopilot: str, booted: Booted, record: Record, request: pytest.FixtureRequest
+    autopilot: str, booted: Booted, record: Record, tau_s: float
 ) -> None:
-    """Issue 16/17: held within tolerance for the whole hold, yaw steady (no phase chattering)."""
-    xfail_if(
-        request,
-        autopilot == "px4",
-        "issue 17: on PX4 SIH the hold chatters 0.3-0.6 m off the goal (velocity lag)",
-    )
+    """Issue 16/17: held within tolerance for the whole hold, yaw steady (no phase chattering).
+
+    ``tau1.6``: the mission's ``limits.tau_s`` as the README tells PX4 SIH users to set it.
+    """
+    if tau_s != 0.4 and autopilot != "px4":
+        pytest.skip("the configured tau 1.6 s is PX4 SIH's; ArduCopter SITL responds in 0.55 s")
     f = booted(autopilot)
     goal = (8.0, 0.0, -3.0)
-    h.engage(f, cruise(f, goal))
+    limits = {**h.mission_for(f.sitl, goals=[], workdir=f.workdir)["limits"], "tau_s": tau_s}
+    h.engage(f, cruise(f, goal, limits=limits))
     h.wait_for(lambda: h.distance_to(f.ground.last(), goal) < 0.3, 60.0, "arrival")
     t_arr = time.monotonic()
     time.sleep(17.0)
@@ -134,6 +136,7 @@ def test_hold_goal_within_tolerance(
     yaw_err = max(abs(math.remainder(y - 0.0, math.tau)) for y in yaws)
     record(
         f,
+        tau_s=tau_s,
         hold_error_max_m=max(errors),
         hold_error_mean_m=sum(errors) / len(errors),
         yaw_rate_max_rad_s=max(yaw_rates),
