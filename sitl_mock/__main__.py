@@ -79,6 +79,10 @@ def _dynamics(args: argparse.Namespace) -> DynamicsParams:
         tau_s=base.tau_s if args.tau is None else args.tau,
         tau_z_s=base.tau_z_s if args.tau_z is None else args.tau_z,
         delay_s=base.delay_s if args.delay is None else args.delay,
+        vel_error_std_m_s=base.vel_error_std_m_s if args.vel_error is None else args.vel_error,
+        vel_error_z_std_m_s=(
+            base.vel_error_z_std_m_s if args.vel_error_z is None else args.vel_error_z
+        ),
         max_accel_xy_m_s2=args.max_accel,
     )
 
@@ -172,6 +176,19 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="command delay, s (default: the personality's, 0.05 / 0.18)",
+    )
+    p.add_argument(
+        "--vel-error",
+        type=float,
+        default=None,
+        help="std of the autopilot's velocity-estimate error per horizontal axis, m/s (default: "
+        "the personality's, px4 0.2 as PX4 SIH's EKF2, ardupilot 0)",
+    )
+    p.add_argument(
+        "--vel-error-z",
+        type=float,
+        default=None,
+        help="the same vertically, m/s (default: the personality's, 0.15 / 0)",
     )
     p.add_argument(
         "--max-accel",
