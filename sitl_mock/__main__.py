@@ -181,14 +181,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--vel-error",
         type=float,
         default=None,
-        help="std of the autopilot's velocity-estimate error per horizontal axis, m/s (default: "
-        "the personality's, px4 0.2 as PX4 SIH's EKF2, ardupilot 0)",
+        help="std of the autopilot's velocity-estimate error per horizontal axis, m/s (default "
+        "0; PX4 SIH's EKF2: 0.2)",
     )
     p.add_argument(
         "--vel-error-z",
         type=float,
         default=None,
-        help="the same vertically, m/s (default: the personality's, 0.15 / 0)",
+        help="the same vertically, m/s (default 0; PX4 SIH's EKF2: 0.15)",
     )
     p.add_argument(
         "--max-accel",

@@ -264,11 +264,12 @@ def attitude_from_accel(
 #: ``companion identify`` (README, "Know the vehicle"): PX4 v1.16.2 SIH is slow horizontally
 #: (its default MPC_* jerk and acceleration limits) and quick vertically with little delay;
 #: ArduCopter SITL is quicker horizontally but answers later. PX4 SIH's velocity estimate also
-#: wanders off the truth (`DynamicsParams.vel_error_std_m_s`; ArduCopter SITL's EKF3 does not
-#: show it: its hold stays within 0.04 m).
+#: wanders off the truth: `PX4_SIH_VEL_ERROR_M_S`, opt-in (`--vel-error`), not in the default
+#: personality yet: flights whose premise is an exact estimate (a straight line through an
+#: obstacle, a stop within 5 s, a floor margin) would need reworking first.
+PX4_SIH_VEL_ERROR_M_S = (0.2, 0.15)
+"""`DynamicsParams.vel_error_std_m_s` / ``vel_error_z_std_m_s`` of PX4 v1.16.2 SIH's EKF2."""
 PERSONALITY_DYNAMICS: dict[str, DynamicsParams] = {
-    "px4": DynamicsParams(
-        tau_s=1.1, tau_z_s=0.21, delay_s=0.05, vel_error_std_m_s=0.2, vel_error_z_std_m_s=0.15
-    ),
+    "px4": DynamicsParams(tau_s=1.1, tau_z_s=0.21, delay_s=0.05),
     "ardupilot": DynamicsParams(tau_s=0.5, tau_z_s=0.34, delay_s=0.18),
 }

@@ -14,6 +14,7 @@ import math
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ from flying import flight, until
 
 from companion.cli.demo import run_demo
 from companion.commands import State
+from sitl_mock.dynamics import PERSONALITY_DYNAMICS, PX4_SIH_VEL_ERROR_M_S
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -73,7 +75,7 @@ GOAL = (-3.0, 2.0, -8.0)  # 8 m east of paper_sec41's start, at its height
 async def fly_leg_and_hold(lead_goal: bool, drift_fix: bool = True) -> tuple[float, float, Any]:
     """The PX4 personality flies 8 m east and holds 8 s: (overshoot, hold error), ground truth.
 
-    The personality: tau 1.1 s, its velocity estimate off by 0.2 m/s rms (PX4 SIH's EKF2).
+    The personality (tau 1.1 s) with PX4 SIH's velocity-estimate error (0.2 m/s rms, EKF2).
     ``drift_fix``: the drift correction and the goal as the holding setpoint's position.
     """
     mission = {
@@ -81,7 +83,10 @@ async def fly_leg_and_hold(lead_goal: bool, drift_fix: bool = True) -> tuple[flo
         "identification": {"lead_goal": lead_goal, "correct_drift": drift_fix},
         "control": {"hold_goal_position": drift_fix},
     }
-    async with flight("px4", "paper_sec41", mission=mission) as (vehicle, daemon):
+    h, v = PX4_SIH_VEL_ERROR_M_S
+    sih = replace(PERSONALITY_DYNAMICS["px4"], vel_error_std_m_s=h, vel_error_z_std_m_s=v)
+    mock = {"dynamics": sih}
+    async with flight("px4", "paper_sec41", mission=mission, mock=mock) as (vehicle, daemon):
         trace: list[tuple[float, np.ndarray]] = []
 
         async def sample(seconds: float) -> None:

@@ -2,19 +2,25 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from sitl_mock.config import MockConfig
-from sitl_mock.dynamics import Demand
+from sitl_mock.dynamics import PERSONALITY_DYNAMICS, PX4_SIH_VEL_ERROR_M_S, Demand
 from sitl_mock.vehicle import MockVehicle
 
 
-def errors(autopilot: str, seconds: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
+def errors(
+    autopilot: str, seconds: float = 120.0, sih: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """(what the vehicle flies for a hover demand, what it reports beyond the truth)."""
+    h, v = PX4_SIH_VEL_ERROR_M_S if sih else (0.0, 0.0)
+    dyn = replace(PERSONALITY_DYNAMICS[autopilot], vel_error_std_m_s=h, vel_error_z_std_m_s=v)
     cfg = MockConfig(
         autopilot=autopilot, udp_listen=("127.0.0.1", 0), udp_targets=(),
-        start_pos_ned_m=(0.0, 0.0, -5.0), seed=4,
+        start_pos_ned_m=(0.0, 0.0, -5.0), seed=4, dynamics=dyn,
     )  # fmt: skip
     vehicle = MockVehicle(cfg)  # not started: no sockets; airborne at 5 m
     hover = Demand(np.zeros(3), 0.0, True)
@@ -25,7 +31,7 @@ def errors(autopilot: str, seconds: float = 120.0) -> tuple[np.ndarray, np.ndarr
     return np.array(flown), np.array(reported)
 
 
-def test_px4_flies_off_a_hover_demand_by_its_estimate_error() -> None:
+def test_a_px4_sih_estimate_error_flies_off_a_hover_demand() -> None:
     flown, reported = errors("px4")
     std = flown.std(axis=0)
     assert std[:2] == pytest.approx([0.2, 0.2], rel=0.4)
@@ -38,7 +44,9 @@ def test_px4_flies_off_a_hover_demand_by_its_estimate_error() -> None:
     assert float(np.abs(reported).max()) > 0.2
 
 
-def test_ardupilot_has_no_estimate_error() -> None:
-    flown, reported = errors("ardupilot", 10.0)
+def test_by_default_the_personalities_have_no_estimate_error() -> None:
+    for autopilot in ("px4", "ardupilot"):
+        assert PERSONALITY_DYNAMICS[autopilot].vel_error_std_m_s == 0.0
+    flown, reported = errors("px4", 10.0, sih=False)
     np.testing.assert_array_equal(flown, 0.0)
     np.testing.assert_array_equal(reported, 0.0)
