@@ -103,7 +103,12 @@ async def test_a_flood_of_random_sources_never_displaces_the_required_source_nor
     counters, stats = table.counters, sub.stats
     assert sent["sent"] > 50_000, sent  # ~4 s at 30k/s (less on a loaded machine)
     assert ticks > 100
-    assert stats["received"] > 20_000 and stats["callback_errors"] == 0, stats
+    # The flood reached the subscriber: every sample Zenoh delivered is either taken for the
+    # loop (received) or refused before copying (overflow). How they split depends on how fast
+    # the loop drains, i.e. on the machine's load, so only their sum is bounded (19,173 taken
+    # + 62,726 refused was seen with the flights running beside this test).
+    assert stats["received"] + stats["overflow"] > 40_000, stats
+    assert stats["received"] > 5_000 and stats["callback_errors"] == 0, stats
     assert worst["tracks"] <= cfg.max_tracks
     assert worst["sources"] <= cfg.max_sources + 1  # + the required one, kept apart
     assert worst["pending_bytes"] <= cfg.max_pending_bytes
