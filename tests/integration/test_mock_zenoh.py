@@ -310,10 +310,13 @@ def test_position_noise_has_the_configured_std_and_inflates_the_receivers_radius
         np.testing.assert_allclose(s.obj["vel_ned_m_s"], vel, atol=1e-5)
         assert s.obj["pos_cov_ned_m2"] == pytest.approx([sigma**2] * 3)
         assert table.ingest_payload(KEYS, s.key, s.payload, s.recv_mono_s, s.recv_utc_ns) is None
+    # The table is read as of the last sample's arrival, not of now: checking 600 residuals
+    # on a loaded machine can take longer than the tracks' freshness limit.
+    last_recv_mono_s = max(s.recv_mono_s for v in samples.values() for s in v)
     r = np.array(residuals)  # >= 600 x 3
     np.testing.assert_allclose(r.std(axis=0), sigma, rtol=0.12)
     np.testing.assert_allclose(r.mean(axis=0), 0.0, atol=0.008)
-    seen = table.obstacles(time.monotonic())
+    seen = table.obstacles(last_recv_mono_s)
     radius = dict(zip(seen.ids, seen.radius_m.tolist(), strict=True))
     assert radius == pytest.approx(
         {"sim/sphere-1": 0.65, "sim/sphere-2": 0.75, "sim/sphere-3": 0.55}
@@ -330,7 +333,8 @@ def test_without_velocity_companion_estimates_it_from_the_stamped_positions(
         assert "vel_ned_m_s" not in s.obj
         assert table.ingest_payload(KEYS, s.key, s.payload, s.recv_mono_s, s.recv_utc_ns) is None
     assert table.counters["velocity_estimated"] > 0
-    seen = table.obstacles(time.monotonic())
+    # As of the last arrival (not of now, which a loaded machine can put past the freshness limit).
+    seen = table.obstacles(max(s.recv_mono_s for v in samples.values() for s in v))
     linear = seen.ids.index("sim/sphere-1")  # constant velocity: the difference is exact
     np.testing.assert_allclose(seen.vel_ned_m_s[linear], [0.447, -0.224, 0.0], atol=1e-3)
     assert_true_states(vehicle, [s for v in samples.values() for s in v])
