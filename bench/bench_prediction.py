@@ -1,11 +1,12 @@
 """Step compute of the default law's obstacle predictions, side by side in one process.
 
-The default (second-order prediction with the turn factor), ``default_raw`` (the estimate
-without the turn factor) and ``default_cv`` (constant-velocity obstacles, the default before
-its acceleration estimate) fly the same stress scenarios, interleaved scenario by scenario on
-each plant, so that a change of load on the machine falls on all three alike. Every control
-step is timed (``perf_counter`` around the law's ``step``, as in the campaign); the table gives
-the median and p99 per step and the ratio of the medians to ``default_cv``.
+The default (second-order prediction with the turn factor on each obstacle's time to contact),
+``default_fixed_t`` (the turn factor on a fixed 1.3 s, the previous default), ``default_raw``
+(the estimate without the turn factor) and ``default_cv`` (constant-velocity obstacles, the
+default before its acceleration estimate) fly the same stress scenarios, interleaved scenario
+by scenario on each plant, so that a change of load on the machine falls on all of them alike.
+Every control step is timed (``perf_counter`` around the law's ``step``, as in the campaign);
+the table gives the median and p99 per step and the ratio of the medians to ``default_cv``.
 
 Usage: .venv/bin/python bench/bench_prediction.py [--n 40] [--seed 0] [--json]
 """
@@ -24,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion import campaign
 
-LAWS = ("default", "default_raw", "default_cv")
+LAWS = ("default", "default_fixed_t", "default_raw", "default_cv")
 PLANTS = ("kinematic", "lagged")
 
 

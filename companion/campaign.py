@@ -406,6 +406,11 @@ PREDICTION_VARIANTS: dict[str, SafetyParams] = {
     "default_cv": SafetyParams(obstacle_accel_max_m_s2=0.0),
     # The estimate used as it is, without the turn factor (`kernel.turn_factor`).
     "default_raw": SafetyParams(obstacle_accel_horizon_s=0.0),
+    # The previous default: the turn factor on a fixed T = 1.3 s, without the time to contact
+    # (`kernel.contact_horizon`).
+    "default_fixed_t": SafetyParams(
+        obstacle_accel_horizon_s=1.3, obstacle_accel_contact_horizon=False
+    ),
 }
 
 

@@ -280,7 +280,7 @@ class KernelLaw:
                 prm, kin = packed.tolist(), planes
             self._prm, self._kin = prm, kin
         yaw, goal_yaw = float(state.yaw_rad), float(goal.yaw_rad)
-        accel, estimate = self._obstacle_accel(memory, obstacles, dt_s)
+        accel, estimate = self._obstacle_accel(memory, state, obstacles, dt_s)
         if self.backend == "compiled":
             oa: Any = np.array(accel, dtype=np.float64)
             out: Any = np.empty(kernel.N_OUT)
@@ -349,7 +349,7 @@ class KernelLaw:
         )
 
     def _obstacle_accel(
-        self, memory: HolonomicMemory, obstacles: Obstacles, dt_s: float
+        self, memory: HolonomicMemory, state: VehicleState, obstacles: Obstacles, dt_s: float
     ) -> tuple[list[float], list[float]]:
         """The obstacles' accelerations the filter's rows assume and the estimate to remember.
 

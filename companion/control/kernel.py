@@ -206,6 +206,37 @@ def turn_factor(
     return 4.0 / (x * x)
 
 
+def contact_horizon(
+    nx: float,
+    ny: float,
+    nz: float,
+    wx: float,
+    wy: float,
+    wz: float,
+    clearance_m: float,
+    horizon_s: float,
+) -> float:
+    """The turn factor's horizon for one obstacle: T, or the time to contact if sooner.
+
+    n = p - o (vehicle from the obstacle's centre), w = vel - eta (the vehicle's velocity
+    relative to it), clearance = |n| - R. Closing at c = -n.w / |n| > 0, the zone is reached
+    after clearance / c at the latest straight-line rate; then min(T, clearance / c). Receding
+    (c <= 0): T. Inside the zone (clearance <= 0): 0, the whole acceleration. Why: over the
+    time to contact a constant-acceleration prediction is accurate (a 2.9 m/s sphere turning
+    at 2.4 rad/s and closing at 3 m/s from 2 m needs all of its acceleration toward the
+    vehicle, not the 0.4 that a 1.3 s horizon keeps: stress seed 1, scenario 263).
+    """
+    if clearance_m <= 0.0:
+        return 0.0
+    nn = nx * nx + ny * ny + nz * nz
+    closing = -(nx * wx + ny * wy + nz * wz)
+    if closing <= 0.0 or nn <= 0.0:
+        return horizon_s
+    # clearance / c = clearance |n| / (-n.w); compared without dividing by a tiny closing speed.
+    reach = clearance_m * math.sqrt(nn)
+    return reach / closing if reach < horizon_s * closing else horizon_s
+
+
 def sphere_rows(
     p: Any, vel: Any, op: Any, ov: Any, oa: Any, rad: Any, prm: Any, rows: Any, k: int
 ) -> int:

@@ -95,6 +95,11 @@ class SafetyParams:
             and the rows then hold the vehicle 1-2 m off a sphere circling near the goal for
             the whole flight (9/500 lagged and 3/500 kinematic stress scenarios not reached
             with T = 0). With T = 1.3 s: 500/500 reached and 0 collisions on both plants.
+        obstacle_accel_contact_horizon: Shorten T, per obstacle, to its time to contact
+            (`kernel.contact_horizon`: clearance / closing speed; T while it recedes). With a
+            fixed T, a sphere closing fast while it turns toward the vehicle kept only 0.4 of
+            its acceleration in its row, the row woke 1 s late and the lagged vehicle could not
+            follow (1 contact, 21 mm, stress seed 1, scenario 263).
     """
 
     g1_per_s: float = 1.0
@@ -106,7 +111,8 @@ class SafetyParams:
     keep_in_margin_m: float = 0.3
     obstacle_accel_max_m_s2: float = 10.0
     obstacle_accel_filter_s: float = 0.1
-    obstacle_accel_horizon_s: float = 1.3
+    obstacle_accel_horizon_s: float = 2.0
+    obstacle_accel_contact_horizon: bool = True
 
     def __post_init__(self) -> None:
         check_params(self, positive=("g1_per_s", "g2_per_s"))
@@ -206,14 +212,16 @@ class DefaultLaw(KernelLaw):
         return FilterMemory(super().initial_memory(state, goal).captured)
 
     def _obstacle_accel(
-        self, memory: HolonomicMemory, obstacles: Obstacles, dt_s: float
+        self, memory: HolonomicMemory, state: VehicleState, obstacles: Obstacles, dt_s: float
     ) -> tuple[list[float], list[float]]:
         """First-order filtered velocity differences of the obstacles seen last tick (by id).
 
         An obstacle new this tick (or any, after a change of ids or count, or from a memory
         without history) gets zero; the estimate is clipped to ``obstacle_accel_max_m_s2``.
-        The rows get it scaled by `kernel.turn_factor` (``obstacle_accel_horizon_s``), the memory
-        keeps it unscaled. Plain floats: a few microseconds per tick for a few obstacles.
+        The rows get it scaled by `kernel.turn_factor` (``obstacle_accel_horizon_s``, shortened
+        to each obstacle's time to contact by `kernel.contact_horizon` unless
+        ``obstacle_accel_contact_horizon`` is off), the memory keeps it unscaled. Plain floats:
+        a few microseconds per tick for a few obstacles.
 
         Returns:
             (the accelerations for the rows, the estimate to remember), flat (3 m) each.
@@ -231,7 +239,13 @@ class DefaultLaw(KernelLaw):
         tf = self._safety.obstacle_accel_filter_s
         k = min(1.0, dt_s / tf) if tf > 0.0 else 1.0
         horizon = self._safety.obstacle_accel_horizon_s
+        contact = self._safety.obstacle_accel_contact_horizon
         vel = obstacles.vel_ned_m_s.ravel().tolist()
+        if contact:
+            pos = obstacles.pos_ned_m.ravel().tolist()
+            rad = obstacles.radius_m.tolist()
+            px, py, pz = state.pos_ned_m.tolist()
+            vx, vy, vz = state.vel_ned_m_s.tolist()
         old = memory.acc
         acc = [0.0] * (3 * m)
         rows = acc if horizon <= 0.0 else [0.0] * (3 * m)
@@ -247,7 +261,14 @@ class DefaultLaw(KernelLaw):
                 ax, ay, az = ax * amax / norm, ay * amax / norm, az * amax / norm
             acc[j], acc[j + 1], acc[j + 2] = ax, ay, az
             if horizon > 0.0:
-                f = kernel.turn_factor(ax, ay, az, vel[j], vel[j + 1], vel[j + 2], horizon)
+                t_i = horizon
+                if contact:
+                    nx, ny, nz = px - pos[j], py - pos[j + 1], pz - pos[j + 2]
+                    t_i = kernel.contact_horizon(
+                        nx, ny, nz, vx - vel[j], vy - vel[j + 1], vz - vel[j + 2],
+                        math.sqrt(nx * nx + ny * ny + nz * nz) - rad[i], horizon,
+                    )  # fmt: skip
+                f = kernel.turn_factor(ax, ay, az, vel[j], vel[j + 1], vel[j + 2], t_i)
                 rows[j], rows[j + 1], rows[j + 2] = ax * f, ay * f, az * f
         return rows, acc
 

@@ -213,3 +213,39 @@ def test_the_turn_factor_lets_the_default_reach_past_a_fast_circling_sphere():
     assert not res.reached and res.collisions == 0 and res.min_clearance_m > 1.5
     res = campaign.run_one(sc, "default", "lagged").summary
     assert res.reached and res.collisions == 0 and res.min_clearance_m > 0.5
+
+
+def test_contact_horizon_is_the_time_to_contact_when_sooner():
+    from companion.control.kernel import contact_horizon
+
+    # Receding or moving across: the full horizon.
+    assert contact_horizon(2.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.5, 2.0) == 2.0
+    assert contact_horizon(2.0, 0.0, 0.0, 0.0, 3.0, 0.0, 1.5, 2.0) == 2.0
+    # Closing at 3 m/s (the vehicle's 1 m/s toward it, its 2 m/s toward the vehicle), 1.5 m
+    # out: 0.5 s; from 9 m out the horizon is the sooner.
+    assert contact_horizon(2.0, 0.0, 0.0, -3.0, 0.0, 0.0, 1.5, 2.0) == 0.5
+    assert contact_horizon(9.5, 0.0, 0.0, -3.0, 0.0, 0.0, 9.0, 2.0) == 2.0
+    # Only the closing part of the relative velocity counts; inside the zone: 0 (all of it).
+    assert contact_horizon(0.0, 2.0, 0.0, 5.0, -3.0, 0.0, 1.5, 2.0) == 0.5
+    assert contact_horizon(0.5, 0.0, 0.0, 1.0, 0.0, 0.0, -0.1, 2.0) == 0.0
+
+
+def test_the_time_to_contact_keeps_a_fast_sphere_turning_toward_the_vehicle_out():
+    # Stress seed 1, scenario 263 (lagged): a sphere circling at 2.9 m/s on a 1.2 m circle
+    # closes on the vehicle while its acceleration (7 m/s^2) points at it. On a fixed horizon
+    # the turn factor keeps 0.4 of it in the row, which wakes ~1 s late; the lagged vehicle
+    # then cannot open the gap (the previous default, T = 1.3 s: 21 mm deep; T = 2 s: 0.3 m).
+    # Shortened to the time to contact (the default), no contact and the goal reached.
+    from companion.control.registry import build_law
+    from companion.control.safety import SafetyParams
+
+    sc = campaign.generate_stress_scenario(1, 263)
+    res = campaign.run_one(sc, "default_fixed_t", "lagged").summary
+    assert res.collisions == 1 and res.min_clearance_m < -0.01
+    fixed = SafetyParams(obstacle_accel_contact_horizon=False)  # the default's T, fixed
+    law = build_law("default", campaign.CAMPAIGN_LIMITS, safety=fixed)
+    cfg = campaign.sim_config("lagged")
+    res = simulate(law, sc.start, sc.goal, sc.obstacles, cfg).summary
+    assert res.collisions == 1 and res.min_clearance_m < -0.1
+    res = campaign.run_one(sc, "default", "lagged").summary
+    assert res.reached and res.collisions == 0 and res.min_clearance_m > 0.4
