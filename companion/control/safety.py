@@ -241,11 +241,9 @@ class DefaultLaw(KernelLaw):
         horizon = self._safety.obstacle_accel_horizon_s
         contact = self._safety.obstacle_accel_contact_horizon
         vel = obstacles.vel_ned_m_s.ravel().tolist()
-        if contact:
-            pos = obstacles.pos_ned_m.ravel().tolist()
-            rad = obstacles.radius_m.tolist()
-            px, py, pz = state.pos_ned_m.tolist()
-            vx, vy, vz = state.vel_ned_m_s.tolist()
+        pos: list[float] = []  # fetched at the first accelerating obstacle (most have none)
+        rad: list[float] = []
+        here: list[float] = []  # the vehicle's position and velocity
         old = memory.acc
         acc = [0.0] * (3 * m)
         rows = acc if horizon <= 0.0 else [0.0] * (3 * m)
@@ -260,12 +258,17 @@ class DefaultLaw(KernelLaw):
             elif norm > amax:
                 ax, ay, az = ax * amax / norm, ay * amax / norm, az * amax / norm
             acc[j], acc[j + 1], acc[j + 2] = ax, ay, az
-            if horizon > 0.0:
+            # A zero estimate (static and straight-line obstacles: exactly zero) scales to zero.
+            if horizon > 0.0 and (ax != 0.0 or ay != 0.0 or az != 0.0):
                 t_i = horizon
                 if contact:
-                    nx, ny, nz = px - pos[j], py - pos[j + 1], pz - pos[j + 2]
+                    if not pos:
+                        pos = obstacles.pos_ned_m.ravel().tolist()
+                        rad = obstacles.radius_m.tolist()
+                        here = state.pos_ned_m.tolist() + state.vel_ned_m_s.tolist()
+                    nx, ny, nz = here[0] - pos[j], here[1] - pos[j + 1], here[2] - pos[j + 2]
                     t_i = kernel.contact_horizon(
-                        nx, ny, nz, vx - vel[j], vy - vel[j + 1], vz - vel[j + 2],
+                        nx, ny, nz, here[3] - vel[j], here[4] - vel[j + 1], here[5] - vel[j + 2],
                         math.sqrt(nx * nx + ny * ny + nz * nz) - rad[i], horizon,
                     )  # fmt: skip
                 f = kernel.turn_factor(ax, ay, az, vel[j], vel[j + 1], vel[j + 2], t_i)
