@@ -117,7 +117,6 @@ HOLD_POSITION_MAX_OFFSET_M = 0.5
 """A holding setpoint's position lies at most this far from the vehicle (on PX4 its position
 gain, 0.95 1/s, adds at most 0.48 m/s to the law's command)."""
 
-"""How often the track counters are logged at INFO while tracks are used."""
 _LINK_LOG_PERIOD_S = 10.0
 """How often the MAVLink counters are logged at INFO, when something was dropped since."""
 _LINK_DROPS = (
