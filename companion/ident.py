@@ -55,6 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.base import check_params
+from companion.control.kernel import clip_speed
 from companion.types import FloatArray, Goal, Obstacles, VehicleState
 
 Vec = Sequence[float] | FloatArray
@@ -757,11 +758,9 @@ class EstimateDrift:
 
     def capped(self, max_m_s: float) -> FloatArray:
         """`drift_ned_m_s`, its norm at most ``max_m_s``."""
-        d = self._drift.copy()
-        norm = float(np.linalg.norm(d))
-        if norm > max_m_s:
-            d *= max_m_s / norm
-        return d
+        d = self._drift
+        x, y, z, _, _ = clip_speed(float(d[0]), float(d[1]), float(d[2]), max_m_s)
+        return np.array((x, y, z))
 
 
 def obstacle_free(
@@ -789,10 +788,8 @@ def hold_position(here_ned_m: Vec, goal_ned_m: Vec, max_offset_m: float) -> Floa
     """
     here = np.asarray(here_ned_m, dtype=np.float64)
     offset = np.asarray(goal_ned_m, dtype=np.float64) - here
-    norm = float(np.linalg.norm(offset))
-    if norm > max_offset_m:
-        offset *= max_offset_m / norm
-    return here + offset
+    x, y, z, _, _ = clip_speed(float(offset[0]), float(offset[1]), float(offset[2]), max_offset_m)
+    return np.asarray(here + np.array((x, y, z)), dtype=np.float64)
 
 
 def drift_correction(

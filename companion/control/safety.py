@@ -94,7 +94,8 @@ class SafetyParams:
             its circle after a fraction of a turn (at 2-3 m/s on a 1-2 m circle, w ~ 2 rad/s),
             and the rows then hold the vehicle 1-2 m off a sphere circling near the goal for
             the whole flight (9/500 lagged and 3/500 kinematic stress scenarios not reached
-            with T = 0). With T = 1.3 s: 500/500 reached and 0 collisions on both plants.
+            with T = 0). With T = 2.0 s on the time to contact (below): 500/500 reached and 0
+            collisions on both plants (stress seeds 0-2 in the README).
         obstacle_accel_contact_horizon: Shorten T, per obstacle, to its time to contact
             (`kernel.contact_horizon`: clearance / closing speed; T while it recedes). With a
             fixed T, a sphere closing fast while it turns toward the vehicle kept only 0.4 of
