@@ -400,17 +400,23 @@ IDENTIFYING = "default_ident"
 TOLD_TRUTH = "default_truth"
 """The default law told the plant's horizontal tau and its delay (the best case)."""
 #: Campaign-only variants of the default's obstacle prediction, to measure what it does
-#: (arrival, collisions, compute) side by side with the default in one run.
+#: (arrival, collisions, compute) side by side with the default in one run. All of them fly
+#: without the evasion backup (`companion.control.evade`), as the defaults they were did, so
+#: each shows its own mechanism; ``default_no_evade`` is today's default without it.
 PREDICTION_VARIANTS: dict[str, SafetyParams] = {
     # Constant-velocity obstacles: the default before its acceleration estimate.
-    "default_cv": SafetyParams(obstacle_accel_max_m_s2=0.0),
+    "default_cv": SafetyParams(obstacle_accel_max_m_s2=0.0, evade=False),
     # The estimate used as it is, without the turn factor (`kernel.turn_factor`).
-    "default_raw": SafetyParams(obstacle_accel_horizon_s=0.0),
-    # The previous default: the turn factor on a fixed T = 1.3 s, without the time to contact
+    "default_raw": SafetyParams(obstacle_accel_horizon_s=0.0, evade=False),
+    # The turn factor on a fixed T = 1.3 s, without the time to contact
     # (`kernel.contact_horizon`).
     "default_fixed_t": SafetyParams(
-        obstacle_accel_horizon_s=1.3, obstacle_accel_contact_horizon=False
+        obstacle_accel_horizon_s=1.3,
+        obstacle_accel_contact_horizon=False,
+        evade=False,
     ),
+    # The default without the evasion backup: the default before it.
+    "default_no_evade": SafetyParams(evade=False),
 }
 
 

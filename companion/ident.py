@@ -676,9 +676,10 @@ def identify_series(
 
 #: Law phases in which the drift correction may act: no escape, no yield to an obstacle.
 _CORRECTABLE_PHASES = frozenset({"navigate", "captured"})
-#: Limits that mean the safety filter (obstacle zones, floor, fence) or the acceleration clip
-#: changed the command: then the command is the filter's, and nothing is added to it.
-_FILTER_LIMITS = frozenset({"cbf", "accel"})
+#: Limits that mean the safety filter (obstacle zones, floor, fence), its evasion backup or the
+#: acceleration clip changed the command: then the command is the filter's, and nothing is
+#: added to it.
+_FILTER_LIMITS = frozenset({"cbf", "accel", "evade"})
 
 
 class EstimateDrift:

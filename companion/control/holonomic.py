@@ -149,6 +149,8 @@ _CAPTURED = HolonomicMemory(captured=True)
 _FREE = HolonomicMemory(captured=False)
 _SHAPE3 = (3,)
 #: frozenset of limit names for every bit mask the kernel can return.
+#: The evasion backup replaced the command (`companion.control.evade`).
+EVADE = frozenset({"evade"})
 LIMIT_SETS: tuple[frozenset[str], ...] = tuple(
     frozenset(name for bit, name in enumerate(kernel.LIMIT_NAMES) if mask >> bit & 1)
     for mask in range(1 << len(kernel.LIMIT_NAMES))
@@ -334,12 +336,17 @@ class KernelLaw:
         else:
             vel_cmd = np.array(out[:3])
             h = np.array(h)
+        limits = LIMIT_SETS[code >> kernel.LIMIT_SHIFT]
+        if out[kernel.O_GATE] != 0.0:
+            evaded = self._gated(state, obstacles, np.asarray(vel_cmd, np.float64), estimate)
+            if evaded is not None:
+                vel_cmd, limits = evaded, limits | EVADE
         diag = Diagnostics(
             float(out[kernel.O_V1]),
             h,
             math.nan,
             math.nan,
-            LIMIT_SETS[code >> kernel.LIMIT_SHIFT],
+            limits,
             kernel.PHASES[status],
         )
         command = VelocityCommand(vel_cmd, float(out[kernel.O_YAW_RATE]))
@@ -357,6 +364,12 @@ class KernelLaw:
         """
         zeros = [0.0] * (3 * obstacles.count)
         return zeros, zeros
+
+    def _gated(
+        self, state: VehicleState, obstacles: Obstacles, command: FloatArray, accel: list[float]
+    ) -> FloatArray | None:
+        """The evasion backup's command where the kernel's gate holds, or None (none here)."""
+        return None
 
     def _next_memory(
         self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: list[float]

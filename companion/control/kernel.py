@@ -70,11 +70,13 @@ P_CYL = 29  # 1: a keep-in vertical cylinder (P_CYL_N, P_CYL_E, P_CYL_R2)
 P_CYL_N = 30
 P_CYL_E = 31
 P_CYL_R2 = 32
-N_PARAMS = 33
+P_EVADE = 33  # 1: the evasion gate (`evade_gate`) runs; 0: it does not
+P_EVADE_G = 34  # the evasion gate's gain
+N_PARAMS = 35
 
 # Layout of the output vector ``out``.
-O_UX, O_UY, O_UZ, O_YAW_RATE, O_V1 = 0, 1, 2, 3, 4
-N_OUT = 5
+O_UX, O_UY, O_UZ, O_YAW_RATE, O_V1, O_GATE = 0, 1, 2, 3, 4, 5
+N_OUT = 6
 
 ROW = 5  # values per filter row
 PLANE = 4  # values per keep-in plane
@@ -302,6 +304,32 @@ def project_cyclic(
             break
         changed = True
     return ux, uy, uz, changed
+
+
+def evade_gate(p: Any, vel: Any, op: Any, ov: Any, rad: Any, prm: Any) -> bool:
+    """True when some obstacle is well outside the filter's guarantee.
+
+    The filter keeps psi1 = dh/dt + g1 h >= 0 once it holds (for the modelled response); a
+    fast obstacle can start, or turn, outside that set. The gate: for some obstacle, the
+    vehicle outside its zone and dh/dt + g h = 2 n.w + g h < 0, with the gate's gain
+    g = ``prm[P_EVADE_G]`` above g1 (closing faster than the filter lets it, by a margin: not
+    on the boundary the filter holds). That implies contact within 2 / g at the present
+    closing speed. `companion.control.evade` then checks that an escape stays open.
+    """
+    px, py, pz = p[0], p[1], p[2]
+    vx, vy, vz = vel[0], vel[1], vel[2]
+    gain = prm[P_EVADE_G]
+    for i in range(len(rad)):
+        j = 3 * i
+        nx, ny, nz = px - op[j], py - op[j + 1], pz - op[j + 2]
+        nw = nx * (vx - ov[j]) + ny * (vy - ov[j + 1]) + nz * (vz - ov[j + 2])
+        if nw >= 0.0:
+            continue
+        nn = nx * nx + ny * ny + nz * nz
+        r = rad[i]
+        if nn > r * r and 2.0 * nw + gain * (nn - r * r) < 0.0:
+            return True
+    return False
 
 
 def filter_command(
@@ -551,7 +579,7 @@ def default_law(
         kin: Keep-in planes, flat (`PLANE` values each; their number is ``prm[P_PLANES]``).
         prm: Parameters, see `pack_params`.
         was_captured: The law's memory.
-        out: Written: ux, uy, uz, yaw rate, V (`N_OUT`).
+        out: Written: ux, uy, uz, yaw rate, V, and 1.0 where `evade_gate` holds (`N_OUT`).
         h_out: Written: h_i (m).
         rows: Scratch for the filter rows (`ROW` values per obstacle, plane and cylinder).
 
@@ -599,6 +627,10 @@ def default_law(
         limits |= more
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz)):
             return ST_NUMERIC
+        gate = prm[P_EVADE] != 0.0 and evade_gate(p, vel, op, ov, rad, prm)
+    else:
+        gate = False
+    out[O_GATE] = 1.0 if gate else 0.0
     out[O_UX] = ux
     out[O_UY] = uy
     out[O_UZ] = uz
@@ -624,6 +656,7 @@ _HELPERS = (
     keep_in_rows,
     lag_rows,
     project_cyclic,
+    evade_gate,
     filter_command,
     inputs_valid,
     blf_field,
@@ -777,6 +810,8 @@ def pack_filter(
     """
     g1, g2 = safety.g1_per_s, safety.g2_per_s
     prm[P_FILTER] = 1.0
+    prm[P_EVADE] = 1.0 if safety.evade else 0.0
+    prm[P_EVADE_G] = safety.evade_gain_per_s
     prm[P_G1G2] = g1 * g2
     prm[P_PLANES] = planes
     if cylinder is not None:

@@ -37,9 +37,10 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
-from companion.control import kernel
+from companion.control import evade, kernel
 from companion.control.base import MAX_ABS_INPUT, ControlLaw, VehicleLimits, check_params
 from companion.control.holonomic import (
+    EVADE,
     LIMIT_SETS,
     HolonomicMemory,
     HolonomicParams,
@@ -101,6 +102,22 @@ class SafetyParams:
             fixed T, a sphere closing fast while it turns toward the vehicle kept only 0.4 of
             its acceleration in its row, the row woke 1 s late and the lagged vehicle could not
             follow (1 contact, 21 mm, stress seed 1, scenario 263).
+        evade: The evasion backup (`kernel.evade_gate`, `evade.evade`). Why: the rows only
+            ask psi1 to recover, and a fast obstacle that starts (or turns) outside
+            psi1 >= 0 near a vehicle still at rest was reached before it could (stress seeds 3
+            and 4: 4 lagged contacts of 1000, all in the first second, each with an escape).
+        evade_gain_per_s: The gate's gain g: it opens when, for some obstacle,
+            dh/dt + g h < 0 (so contact within 2 / g at the present closing speed). The
+            filter holds dh/dt + g1 h at 0 where it acts, so g = g1 would run the backup on
+            every tick the filter holds a boundary (16 % of kinematic stress ticks); twice g1
+            runs it where the obstacle closes clearly faster than the filter allows.
+        evade_horizon_s: How long each escape manoeuvre is flown in prediction.
+        evade_commit_s: How long the filtered command is flown in prediction before an
+            escape must still be open for it to stand.
+        evade_margin_m: The clearance that escape must keep (to every zone and keep-in
+            limit) over the horizon.
+        evade_directions: Escape directions (full speed each; plus hover), evenly spread.
+        evade_step_s: The predictions' sampling interval.
     """
 
     g1_per_s: float = 1.0
@@ -114,6 +131,13 @@ class SafetyParams:
     obstacle_accel_filter_s: float = 0.1
     obstacle_accel_horizon_s: float = 2.0
     obstacle_accel_contact_horizon: bool = True
+    evade: bool = True
+    evade_gain_per_s: float = 2.0
+    evade_horizon_s: float = 2.0
+    evade_commit_s: float = 0.1
+    evade_margin_m: float = 0.1
+    evade_directions: int = 100
+    evade_step_s: float = 0.04
 
     def __post_init__(self) -> None:
         check_params(self, positive=("g1_per_s", "g2_per_s"))
@@ -123,8 +147,14 @@ class SafetyParams:
                 "obstacle_accel_max_m_s2",
                 "obstacle_accel_filter_s",
                 "obstacle_accel_horizon_s",
+                "evade_commit_s",
+                "evade_margin_m",
             ),
         )
+        check_params(self, positive=("evade_horizon_s", "evade_step_s", "evade_gain_per_s"))
+        if not 1 <= self.evade_directions <= 1000:
+            # Each gated tick holds directions x horizon / step x obstacles points.
+            raise ValueError("SafetyParams.evade_directions must be in 1..1000")
         if self.sweeps < 1 or self.keep_in_sweeps < 1:
             raise ValueError("SafetyParams.sweeps and keep_in_sweeps must be >= 1")
         if self.tau_s is not None:
@@ -152,6 +182,67 @@ def _filter_params(
         cylinder=None if cyl is None else (cyl.north_m, cyl.east_m, cyl.radius_m),
     )
     return prm, inner.plane_array()
+
+
+class _Evasion:
+    """The evasion backup (`companion.control.evade`) of one filter.
+
+    Its model is rebuilt when the parameters, limits or keep-in are replaced.
+    """
+
+    def __init__(self) -> None:
+        self._key: tuple[object, ...] = ()
+        self._model: evade.EvadeModel | None = None
+        self._planes: FloatArray = np.zeros((0, 4))
+        self._cylinder: tuple[float, float, float] | None = None
+
+    def __call__(
+        self,
+        params: SafetyParams,
+        limits: VehicleLimits,
+        keep_in: KeepIn | None,
+        *,
+        state: VehicleState,
+        obstacles: Obstacles,
+        command: FloatArray,
+        accel: list[float],
+    ) -> FloatArray | None:
+        """The escape setpoint that replaces ``command``, or None (see `evade.evade`)."""
+        key = self._key
+        if not (key and key[0] is params and key[1] is limits and key[2] is keep_in):
+            tau = limits.tau_s if params.tau_s is None else params.tau_s
+            self._model = evade.EvadeModel(
+                tau_s=tau,
+                max_accel_m_s2=limits.max_accel_m_s2,
+                max_speed_m_s=limits.max_speed_m_s,
+                horizon_s=params.evade_horizon_s,
+                commit_s=params.evade_commit_s,
+                step_s=params.evade_step_s,
+                margin_m=params.evade_margin_m,
+                directions=evade.sphere_directions(params.evade_directions),
+            )
+            # The limits themselves, not the filter's shrunk ones: an escape may use the margin.
+            limit = keep_in or KeepIn()
+            self._planes = np.array(limit.plane_array(), np.float64).reshape(-1, 4)
+            cyl = limit.cylinder
+            self._cylinder = None if cyl is None else (cyl.north_m, cyl.east_m, cyl.radius_m)
+            self._key = (params, limits, keep_in)
+        assert self._model is not None
+        m = obstacles.count
+        acc = np.array(accel, np.float64).reshape(m, 3) if len(accel) == 3 * m else np.zeros((m, 3))
+        f64 = np.float64
+        return evade.evade(
+            self._model,
+            np.asarray(state.pos_ned_m, f64),
+            np.asarray(state.vel_ned_m_s, f64),
+            command,
+            obst_pos=np.asarray(obstacles.pos_ned_m, f64).reshape(m, 3),
+            obst_vel=np.asarray(obstacles.vel_ned_m_s, f64).reshape(m, 3),
+            obst_accel=acc,
+            radius_m=np.asarray(obstacles.radius_m, f64).reshape(m),
+            planes=self._planes,
+            cylinder=self._cylinder,
+        )
 
 
 class DefaultLaw(KernelLaw):
@@ -183,6 +274,7 @@ class DefaultLaw(KernelLaw):
         """
         self._safety = safety or SafetyParams()
         self._keep_in = keep_in
+        self._evasion = _Evasion()
         super().__init__(params or HolonomicParams(), limits or VehicleLimits(), backend)
 
     @property
@@ -276,6 +368,15 @@ class DefaultLaw(KernelLaw):
                 rows[j], rows[j + 1], rows[j + 2] = ax * f, ay * f, az * f
         return rows, acc
 
+    def _gated(
+        self, state: VehicleState, obstacles: Obstacles, command: FloatArray, accel: list[float]
+    ) -> FloatArray | None:
+        """The evasion backup, with this tick's acceleration estimate (unscaled)."""
+        return self._evasion(
+            self._safety, self.limits, self._keep_in,
+            state=state, obstacles=obstacles, command=command, accel=accel,
+        )  # fmt: skip
+
     def _next_memory(
         self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: list[float]
     ) -> FilterMemory:
@@ -329,6 +430,7 @@ class SafetyFilter(Generic[M]):
         self._key: tuple[object, ...] = ()
         self._prm: list[float] = []
         self._kin: list[float] = []
+        self._evasion = _Evasion()
 
     def _packed(self) -> tuple[list[float], list[float]]:
         key = self._key
@@ -386,17 +488,26 @@ class SafetyFilter(Generic[M]):
         )
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz)):
             return hover_output(m, "numeric_fallback"), new_memory
-        if not mask:
+        limits = LIMIT_SETS[mask]
+        vel_cmd = np.array((ux, uy, uz))
+        if prm[kernel.P_EVADE] != 0.0 and kernel.evade_gate(p, vel, op, ov, rad, prm):
+            evaded = self._evasion(
+                self.params, self.limits, self.keep_in,
+                state=state, obstacles=obstacles, command=vel_cmd, accel=oa,
+            )  # fmt: skip
+            if evaded is not None:
+                vel_cmd, limits = evaded, limits | EVADE
+        if not limits:
             return out, new_memory
         return (
             ControlOutput(
-                VelocityCommand(np.array((ux, uy, uz)), yaw_rate),
+                VelocityCommand(vel_cmd, yaw_rate),
                 Diagnostics(
                     v1=diag.v1,
                     h=diag.h,
                     alpha_star_rad=diag.alpha_star_rad,
                     theta_star_rad=diag.theta_star_rad,
-                    limits_active=diag.limits_active | LIMIT_SETS[mask],
+                    limits_active=diag.limits_active | limits,
                     phase=diag.phase,
                 ),
             ),

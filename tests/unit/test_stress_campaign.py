@@ -166,7 +166,8 @@ def test_a_fast_circling_obstacle_hits_the_constant_velocity_filter_but_not_the_
     sc = campaign.generate_stress_scenario(0, 30)
     cfg = campaign.sim_config("lagged")
     lim = campaign.CAMPAIGN_LIMITS
-    blind = DefaultLaw(None, SafetyParams(obstacle_accel_max_m_s2=0.0), lim)
+    # Constant-velocity rows, and no evasion backup (which would hide what the estimate does).
+    blind = DefaultLaw(None, SafetyParams(obstacle_accel_max_m_s2=0.0, evade=False), lim)
     res = simulate(blind, sc.start, sc.goal, sc.obstacles, cfg).summary
     assert res.collisions == 1 and res.min_clearance_m < -0.1
     assert campaign.is_avoidable(sc, "lagged")
@@ -242,7 +243,8 @@ def test_the_time_to_contact_keeps_a_fast_sphere_turning_toward_the_vehicle_out(
     sc = campaign.generate_stress_scenario(1, 263)
     res = campaign.run_one(sc, "default_fixed_t", "lagged").summary
     assert res.collisions == 1 and res.min_clearance_m < -0.01
-    fixed = SafetyParams(obstacle_accel_contact_horizon=False)  # the default's T, fixed
+    # The default's T, fixed; no evasion backup (it would hide what the horizon does).
+    fixed = SafetyParams(obstacle_accel_contact_horizon=False, evade=False)
     law = build_law("default", campaign.CAMPAIGN_LIMITS, safety=fixed)
     cfg = campaign.sim_config("lagged")
     res = simulate(law, sc.start, sc.goal, sc.obstacles, cfg).summary
