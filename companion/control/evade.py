@@ -210,6 +210,7 @@ def evade(
     radius_m: FloatArray,
     planes: FloatArray,
     cylinder: tuple[float, float, float] | None = None,
+    committed: bool = False,
 ) -> FloatArray | None:
     """The escape setpoint that replaces ``command``, or None if ``command`` stands.
 
@@ -224,6 +225,8 @@ def evade(
         radius_m: Radii (m,).
         planes: Keep-in planes (p, 4), inside where n.x + c >= 0 (may be empty).
         cylinder: Keep-in vertical cylinder (north, east, radius), or None.
+        committed: The backup flew last tick: skip the checks that let the command stand
+            (1 and 2), choose the best manoeuvre from here.
     """
     # In a frame centred on the vehicle (`_clearances` expands the squared distances).
     obst_pos = obst_pos - pos
@@ -243,24 +246,26 @@ def evade(
         here = min(here, cylinder[2] - math.hypot(cylinder[0], cylinder[1]))
     need = min(model.margin_m, 0.5 * max(0.0, here))
     tau, amax = model.tau_s, model.max_accel_m_s2
-    # 1. The command itself, held: clear, it stands (most gated ticks end here, at the cost of
-    # one manoeuvre).
-    held, held_vel = lag_positions(
-        origin, vel, cmd, t_all, tau_s=tau, max_accel_m_s2=amax, velocities=True
-    )
-    assert held_vel is not None
-    if _clearances(held, obst_all, radius_m, planes, cylinder)[0] >= need:
-        return None
-    # 2. The command for the commit time, then each manoeuvre from where it leaves the vehicle.
-    manoeuvres = np.vstack((model.directions * model.max_speed_m_s, np.zeros((1, 3))))
-    if _clearances(held[:, :k], obst_all[:k], radius_m, planes, cylinder)[0] >= need:
-        after, _ = lag_positions(
-            held[0, k - 1], held_vel[0, k - 1], manoeuvres, t_after, tau_s=tau, max_accel_m_s2=amax
+    escapes = np.vstack((model.directions * model.max_speed_m_s, np.zeros((1, 3))))
+    if not committed:
+        # 1. The command itself, held: clear, it stands (most gated ticks end here, at the
+        # cost of one manoeuvre).
+        held, held_vel = lag_positions(
+            origin, vel, cmd, t_all, tau_s=tau, max_accel_m_s2=amax, velocities=True
         )
-        if np.max(_clearances(after, obst_all[k:], radius_m, planes, cylinder)) >= need:
+        assert held_vel is not None
+        if _clearances(held, obst_all, radius_m, planes, cylinder)[0] >= need:
             return None
+        # 2. The command for the commit time, then each escape from where it leaves the vehicle.
+        if _clearances(held[:, :k], obst_all[:k], radius_m, planes, cylinder)[0] >= need:
+            after, _ = lag_positions(
+                held[0, k - 1], held_vel[0, k - 1], escapes, t_after, tau_s=tau,
+                max_accel_m_s2=amax,
+            )  # fmt: skip
+            if np.max(_clearances(after, obst_all[k:], radius_m, planes, cylinder)) >= need:
+                return None
     # 3. No escape left after the command: the best manoeuvre from here.
-    manoeuvres = np.vstack((manoeuvres, command))
+    manoeuvres = np.vstack((escapes, command))
     obst_now = turning_positions(obst_pos, obst_vel, obst_accel, t_after)
     now, _ = lag_positions(origin, vel, manoeuvres, t_after, tau_s=tau, max_accel_m_s2=amax)
     score = _clearances(now, obst_now, radius_m, planes, cylinder)

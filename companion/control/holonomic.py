@@ -337,8 +337,11 @@ class KernelLaw:
             vel_cmd = np.array(out[:3])
             h = np.array(h)
         limits = LIMIT_SETS[code >> kernel.LIMIT_SHIFT]
+        evaded = None
         if out[kernel.O_GATE] != 0.0:
-            evaded = self._gated(state, obstacles, np.asarray(vel_cmd, np.float64), estimate)
+            evaded = self._gated(
+                memory, state, obstacles, np.asarray(vel_cmd, np.float64), estimate
+            )
             if evaded is not None:
                 vel_cmd, limits = evaded, limits | EVADE
         diag = Diagnostics(
@@ -352,7 +355,9 @@ class KernelLaw:
         command = VelocityCommand(vel_cmd, float(out[kernel.O_YAW_RATE]))
         return (
             ControlOutput(command, diag),
-            self._next_memory(bool(code & kernel.CAPTURED_BIT), memory, obstacles, estimate),
+            self._next_memory(
+                bool(code & kernel.CAPTURED_BIT), memory, obstacles, estimate, evaded is not None
+            ),
         )
 
     def _obstacle_accel(
@@ -366,13 +371,23 @@ class KernelLaw:
         return zeros, zeros
 
     def _gated(
-        self, state: VehicleState, obstacles: Obstacles, command: FloatArray, accel: list[float]
+        self,
+        memory: HolonomicMemory,
+        state: VehicleState,
+        obstacles: Obstacles,
+        command: FloatArray,
+        accel: list[float],
     ) -> FloatArray | None:
         """The evasion backup's command where the kernel's gate holds, or None (none here)."""
         return None
 
     def _next_memory(
-        self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: list[float]
+        self,
+        captured: bool,
+        memory: HolonomicMemory,
+        obstacles: Obstacles,
+        accel: list[float],
+        evading: bool,
     ) -> HolonomicMemory:
         """The memory for the next tick (the capture flag here)."""
         return _CAPTURED if captured else _FREE

@@ -206,6 +206,7 @@ class _Evasion:
         obstacles: Obstacles,
         command: FloatArray,
         accel: list[float],
+        committed: bool = False,
     ) -> FloatArray | None:
         """The escape setpoint that replaces ``command``, or None (see `evade.evade`)."""
         key = self._key
@@ -242,6 +243,7 @@ class _Evasion:
             radius_m=np.asarray(obstacles.radius_m, f64).reshape(m),
             planes=self._planes,
             cylinder=self._cylinder,
+            committed=committed,
         )
 
 
@@ -310,34 +312,39 @@ class DefaultLaw(KernelLaw):
         """First-order filtered velocity differences of the obstacles seen last tick (by id).
 
         An obstacle new this tick (or any, after a change of ids or count, or from a memory
-        without history) gets zero; the estimate is clipped to ``obstacle_accel_max_m_s2``.
+        without history) gets zero and no estimate is remembered; the next tick's difference
+        starts the filter. The estimate is clipped to ``obstacle_accel_max_m_s2``.
         The rows get it scaled by `kernel.turn_factor` (``obstacle_accel_horizon_s``, shortened
         to each obstacle's time to contact by `kernel.contact_horizon` unless
         ``obstacle_accel_contact_horizon`` is off), the memory keeps it unscaled. Plain floats:
         a few microseconds per tick for a few obstacles.
 
         Returns:
-            (the accelerations for the rows, the estimate to remember), flat (3 m) each.
+            (the accelerations for the rows, flat (3 m); the estimate to remember, flat (3 m),
+            or empty where there is none yet).
         """
         m = obstacles.count
         amax = self._safety.obstacle_accel_max_m_s2
         prev = memory.vel if isinstance(memory, FilterMemory) else ()
         if not (amax > 0.0 and m and len(prev) == 3 * m and dt_s > 0.0):
-            zeros = [0.0] * (3 * m)
-            return zeros, zeros
+            return [0.0] * (3 * m), []
         assert isinstance(memory, FilterMemory)
         if memory.ids != obstacles.ids:
-            zeros = [0.0] * (3 * m)
-            return zeros, zeros
+            return [0.0] * (3 * m), []
         tf = self._safety.obstacle_accel_filter_s
-        k = min(1.0, dt_s / tf) if tf > 0.0 else 1.0
+        old = memory.acc
+        if len(old) == 3 * m:
+            k = min(1.0, dt_s / tf) if tf > 0.0 else 1.0
+        else:
+            # The first difference starts the filter (an obstacle circling at 2.6 m/s 0.6 m
+            # from the vehicle cannot wait the filter's rise time: stress seed 6, scenario 85).
+            old, k = (0.0,) * (3 * m), 1.0
         horizon = self._safety.obstacle_accel_horizon_s
         contact = self._safety.obstacle_accel_contact_horizon
         vel = obstacles.vel_ned_m_s.ravel().tolist()
         pos: list[float] = []  # fetched at the first accelerating obstacle (most have none)
         rad: list[float] = []
         here: list[float] = []  # the vehicle's position and velocity
-        old = memory.acc
         acc = [0.0] * (3 * m)
         rows = acc if horizon <= 0.0 else [0.0] * (3 * m)
         for i in range(m):
@@ -369,19 +376,36 @@ class DefaultLaw(KernelLaw):
         return rows, acc
 
     def _gated(
-        self, state: VehicleState, obstacles: Obstacles, command: FloatArray, accel: list[float]
+        self,
+        memory: HolonomicMemory,
+        state: VehicleState,
+        obstacles: Obstacles,
+        command: FloatArray,
+        accel: list[float],
     ) -> FloatArray | None:
-        """The evasion backup, with this tick's acceleration estimate (unscaled)."""
+        """The evasion backup, with this tick's acceleration estimate (unscaled).
+
+        Once it has replaced the command it keeps replacing it while the gate stays open
+        (`FilterMemory.evading`): handing back to the filter at every tick that an escape
+        looks open again made the two alternate, and on the kinematic plant the vehicle
+        followed each (stress seed 7, scenario 150: 71 mm into a zone).
+        """
         return self._evasion(
             self._safety, self.limits, self._keep_in,
             state=state, obstacles=obstacles, command=command, accel=accel,
+            committed=isinstance(memory, FilterMemory) and memory.evading,
         )  # fmt: skip
 
     def _next_memory(
-        self, captured: bool, memory: HolonomicMemory, obstacles: Obstacles, accel: list[float]
+        self,
+        captured: bool,
+        memory: HolonomicMemory,
+        obstacles: Obstacles,
+        accel: list[float],
+        evading: bool,
     ) -> FilterMemory:
         vel = tuple(obstacles.vel_ned_m_s.ravel().tolist())
-        return FilterMemory(captured, obstacles.ids, vel, tuple(accel))
+        return FilterMemory(captured, obstacles.ids, vel, tuple(accel), evading)
 
 
 @dataclass(frozen=True, slots=True)
@@ -391,12 +415,14 @@ class FilterMemory(HolonomicMemory):
     Attributes:
         ids: The obstacles' identifiers last tick.
         vel: Their velocities last tick, flat (3 m).
-        acc: Their estimated accelerations, flat (3 m).
+        acc: Their estimated accelerations, flat (3 m), or empty before the first estimate.
+        evading: The evasion backup replaced the command last tick.
     """
 
     ids: tuple[str, ...] = ()
     vel: tuple[float, ...] = ()
     acc: tuple[float, ...] = ()
+    evading: bool = False
 
 
 class SafetyFilter(Generic[M]):

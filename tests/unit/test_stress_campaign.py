@@ -141,14 +141,20 @@ def test_default_law_estimates_obstacle_acceleration_from_velocity_differences()
     mem = law.initial_memory(state, goal)
     assert isinstance(mem, FilterMemory) and mem.acc == ()
     _, mem = law.step(mem, state, obs(0.0), goal, 0.02)
-    assert mem.acc == (0.0, 0.0, 0.0)  # first sight: no estimate
+    assert mem.acc == ()  # first sight: no estimate
     _, mem = law.step(mem, state, obs(-0.1), goal, 0.02)
-    # raw -5 m/s^2 through the first-order filter: 0.02 / 0.1 of the way.
-    np.testing.assert_allclose(mem.acc, (-1.0, 0.0, 0.0), rtol=1e-12)
+    # The first difference starts the filter: raw -5 m/s^2.
+    np.testing.assert_allclose(mem.acc, (-5.0, 0.0, 0.0), rtol=1e-12)
+    _, mem = law.step(mem, state, obs(-0.2), goal, 0.02)
+    # The next, raw -5 again, through the first-order filter (0.02 / 0.1 of the way): -5.
+    np.testing.assert_allclose(mem.acc, (-5.0, 0.0, 0.0), rtol=1e-12)
+    _, mem = law.step(mem, state, obs(-0.2), goal, 0.02)
+    # Raw 0: a fifth of the way from -5 to 0.
+    np.testing.assert_allclose(mem.acc, (-4.0, 0.0, 0.0), rtol=1e-12)
     _, mem = law.step(mem, state, obs(-1.0), goal, 0.02)  # raw -45: clipped to 10 m/s^2
     assert np.linalg.norm(mem.acc) <= 10.0 + 1e-12
     _, mem2 = law.step(mem, state, obs(-1.0, ("b",)), goal, 0.02)
-    assert mem2.acc == (0.0, 0.0, 0.0)  # another obstacle: no history
+    assert mem2.acc == ()  # another obstacle: no history
     # The estimate moves the command: an obstacle accelerating toward the vehicle pushes harder.
     near = Obstacles(np.array([[1.6, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]), np.ones(1), ("a",))
     with_acc = FilterMemory(False, ("a",), (-0.9, 0.0, 0.0), (-8.0, 0.0, 0.0))
