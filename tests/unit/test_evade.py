@@ -188,6 +188,23 @@ def test_fast_spheres_near_a_vehicle_at_rest_are_evaded(seed: int, index: int) -
     assert res.collisions == 0 and res.min_clearance_m > 0.05 and res.reached
 
 
+@pytest.mark.parametrize(
+    ("seed", "index", "plant"), [(6, 85, "lagged"), (8, 443, "lagged"), (7, 150, "kinematic")]
+)
+def test_what_the_first_backup_still_hit_is_missed(seed: int, index: int, plant: str) -> None:
+    # Stress scenarios the first version of the backup still collided in (7-71 mm): a sphere
+    # circling at 2.6-2.8 m/s starting 0.5-0.7 m from the vehicle at rest while the
+    # acceleration estimate rose from zero through its filter (6/85, 8/443; now the first
+    # difference starts it), and the filter and the backup alternating tick by tick on the
+    # kinematic plant (7/150; now the backup keeps flying while its gate is open). The
+    # default without the backup collides in the first two as well.
+    sc = campaign.generate_stress_scenario(seed, index)
+    res = campaign.run_one(sc, "default", plant).summary
+    assert res.collisions == 0 and res.min_clearance_m > 0.0 and res.reached
+    if plant == "lagged":
+        assert campaign.run_one(sc, "default_no_evade", plant).summary.collisions == 1
+
+
 def test_keep_in_is_kept_by_the_escape_too(tmp_path: Path) -> None:
     # A sphere dropping onto a vehicle 1.1 m above a 1 m minimum height: the escape may not
     # dive through the floor (the filter's margin may be used, the limit not).
