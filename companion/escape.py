@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.control.evade import sphere_directions  # the one lattice, shared with the law
 from companion.scenario import ScriptedObstacle
 from companion.sim import KinematicPlant, LaggedPlant, Plant, lag_step
 from companion.types import FloatArray, VehicleState
@@ -54,17 +55,6 @@ class EscapeVerdict:
     manoeuvres: int
     best_clearance_m: float
     best_direction: tuple[float, float, float] | None
-
-
-def sphere_directions(n: int) -> FloatArray:
-    """``n`` unit vectors spread evenly over the sphere (Fibonacci lattice), shape (n, 3)."""
-    if n < 1:
-        raise ValueError("sphere_directions needs n >= 1")
-    k = np.arange(n, dtype=np.float64) + 0.5
-    z = 1.0 - 2.0 * k / n
-    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    phi = math.pi * (3.0 - math.sqrt(5.0)) * k
-    return np.stack((r * np.cos(phi), r * np.sin(phi), z), axis=1)
 
 
 def _lag_step(

@@ -7,15 +7,20 @@ g2, which a lagged, acceleration-limited vehicle may not manage before contact (
 3 and 4: 4 contacts of 1000, all in the first second, each with an open-loop escape).
 
 The backup is a gatekeeper (in the manner of backup-set safety filters): at a tick where some
-obstacle is closing with psi1 < 0 and contact is near (`kernel.evade_gate`),
+obstacle closes clearly faster than the filter allows (`kernel.evade_gate`),
 
-1. the filtered command is flown, in prediction, for the commit time; from where that leaves
-   the vehicle, each manoeuvre of a fixed set (full speed in each of ``directions`` directions,
-   and hover) is flown for the horizon. If one keeps every zone (and every keep-in limit)
-   ``margin_m`` clear, the filtered command stands: an escape is still open after it.
-2. Otherwise the manoeuvre of the set that keeps the largest minimum clearance from the
-   vehicle's present state replaces the command (ties within 1 cm: the one nearest the
-   filtered command).
+1. if the filtered command, held, keeps every zone and keep-in limit ``margin_m`` clear over
+   the commit time and the horizon, it stands;
+2. else the command is flown, in prediction, for the commit time, and from where that leaves
+   the vehicle each manoeuvre of a fixed set (full speed in each of ``directions``
+   directions, and hover) for the horizon: if one keeps ``margin_m``, the command stands (an
+   escape is still open after it);
+3. otherwise the manoeuvre of the set (or the command) with the largest minimum clearance
+   from the vehicle's present state replaces the command, counted on the modelled response
+   and on an instant one (ties within 1 cm: the one nearest the command). Once it has, the
+   caller keeps asking for step 3 (``committed``) while the gate stays open.
+
+Within ``margin_m`` of a zone or limit already, half the present clearance is asked for.
 
 Predictions: the vehicle on the filter's own response model (first order with time constant
 tau, acceleration-limited: the closed form of `companion.sim.lag_step` for a held command);
