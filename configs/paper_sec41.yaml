@@ -41,5 +41,9 @@ controller:
   # (compiled where numba is installed); the same commands bit for bit. Unset: python in the
   # daemon, auto in `companion sim`.
   # backend: auto
+  # The filter's evasion backup for fast obstacles (README "The default law", item 3): on by
+  # default; where an obstacle closes faster than the filter allows it checks that an escape
+  # stays open, and flies the best one when none would.
+  # safety: {evade: true, evade_margin_m: 0.1, evade_horizon_s: 2.0}
 sim:
   duration_s: 40.0

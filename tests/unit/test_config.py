@@ -182,3 +182,12 @@ def test_a_scenario_floor_is_optional_and_refuses_a_goal_beneath_it(tmp_path: Pa
     assert "vehicle.min_height_m" in problems(
         tmp_path, {**MINIMAL, "vehicle": {"start_ned_m": [0, 0, -1], "min_height_m": -1}}
     )
+
+
+def test_a_bad_evasion_parameter_names_its_path(tmp_path: Path) -> None:
+    data = {**MINIMAL, "controller": {"safety": {"evade_directions": 0}}}
+    found = problems(tmp_path, data)
+    assert "evade_directions" in found["controller.safety"]
+    ok = {**MINIMAL, "controller": {"safety": {"evade": False, "evade_margin_m": 0.2}}}
+    scenario = load_scenario(write(tmp_path, ok))
+    assert scenario.controller.safety.evade is False
