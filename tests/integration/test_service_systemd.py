@@ -101,12 +101,17 @@ def wait_for(pred: Any, timeout_s: float, what: str) -> None:
         time.sleep(0.02)
 
 
-def assert_keepalive_rate(times: list[float]) -> None:
+def assert_keepalive_rate(times: list[float], withheld: int = 0) -> None:
     gaps = [b - a for a, b in itertools.pairwise(times)]
     assert len(gaps) >= 4, times
     # At the configured rate: a window is a quarter of WATCHDOG_USEC, closed by the first tick
     # at or after its end (50 Hz: up to a period later, plus scheduling noise on a busy box).
-    assert all(INTERVAL_S - 0.03 <= g <= INTERVAL_S + 0.12 for g in gaps), gaps
+    # A window in which the loop really missed a deadline withholds its keep-alive (the
+    # daemon counts it): on a loaded box that happens, and each such window may leave one
+    # long gap, never more, and never a short one.
+    assert all(g >= INTERVAL_S - 0.03 for g in gaps), gaps
+    late = [g for g in gaps if g > INTERVAL_S + 0.12]
+    assert len(late) <= withheld, (gaps, withheld)
     assert sorted(gaps)[len(gaps) // 2] == pytest.approx(INTERVAL_S, abs=0.03)
 
 
@@ -180,7 +185,7 @@ async def test_no_keepalive_while_the_loop_misses_its_deadlines(
     options = {"notifier": Notifier.from_env(env), "obstacles": obstacles}
     async with flight("px4", "paper_exp1", daemon_options=options) as (_vehicle, daemon):
         await until(lambda: len(systemd.times("WATCHDOG")) >= 5, 20.0, "keep-alives")
-        assert_keepalive_rate(systemd.times("WATCHDOG"))
+        assert_keepalive_rate(systemd.times("WATCHDOG"), daemon.service.withheld)
         assert systemd.times("READY")
         ticks, overruns = daemon.loop.stats.ticks, daemon.loop.stats.overruns
         obstacles.stall.set()
