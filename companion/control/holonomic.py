@@ -148,9 +148,9 @@ class HolonomicMemory:
 _CAPTURED = HolonomicMemory(captured=True)
 _FREE = HolonomicMemory(captured=False)
 _SHAPE3 = (3,)
-#: frozenset of limit names for every bit mask the kernel can return.
 #: The evasion backup replaced the command (`companion.control.evade`).
 EVADE = frozenset({"evade"})
+#: frozenset of limit names for every bit mask the kernel can return.
 LIMIT_SETS: tuple[frozenset[str], ...] = tuple(
     frozenset(name for bit, name in enumerate(kernel.LIMIT_NAMES) if mask >> bit & 1)
     for mask in range(1 << len(kernel.LIMIT_NAMES))

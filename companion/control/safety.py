@@ -152,6 +152,8 @@ class SafetyParams:
             ),
         )
         check_params(self, positive=("evade_horizon_s", "evade_step_s", "evade_gain_per_s"))
+        if self.evade_step_s > self.evade_horizon_s:
+            raise ValueError("SafetyParams.evade_step_s must not exceed evade_horizon_s")
         if not 1 <= self.evade_directions <= 1000:
             # Each gated tick holds directions x horizon / step x obstacles points.
             raise ValueError("SafetyParams.evade_directions must be in 1..1000")

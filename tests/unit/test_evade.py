@@ -230,3 +230,5 @@ def test_keep_in_is_kept_by_the_escape_too(tmp_path: Path) -> None:
 def test_bad_evasion_parameters_are_refused_by_name(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):
         SafetyParams(**{field: value})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="evade_step_s"):
+        SafetyParams(evade_step_s=3.0, evade_horizon_s=2.0)
