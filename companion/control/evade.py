@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -55,6 +55,8 @@ class EvadeModel:
         step_s: Prediction sampling interval.
         margin_m: The clearance an escape must keep for the filtered command to stand.
         directions: Unit escape directions, shape (n, 3).
+        escapes: Derived: the escape setpoints, full speed along each direction, then hover
+            (n + 1, 3), built once with the model rather than on every gated tick.
     """
 
     tau_s: float
@@ -65,6 +67,12 @@ class EvadeModel:
     step_s: float
     margin_m: float
     directions: FloatArray
+    escapes: FloatArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        escapes = np.vstack((self.directions * self.max_speed_m_s, np.zeros((1, 3))))
+        escapes.flags.writeable = False
+        object.__setattr__(self, "escapes", escapes)
 
 
 def sphere_directions(n: int) -> FloatArray:
@@ -251,7 +259,7 @@ def evade(
         here = min(here, cylinder[2] - math.hypot(cylinder[0], cylinder[1]))
     need = min(model.margin_m, 0.5 * max(0.0, here))
     tau, amax = model.tau_s, model.max_accel_m_s2
-    escapes = np.vstack((model.directions * model.max_speed_m_s, np.zeros((1, 3))))
+    escapes = model.escapes
     if not committed:
         # 1. The command itself, held: clear, it stands (most gated ticks end here, at the
         # cost of one manoeuvre).
