@@ -155,6 +155,11 @@ class ServiceNotify:
             n.extend_timeout(3.0 * self.interval_s)
 
     def stopping(self, why: str) -> None:
-        """``STOPPING=1`` with ``why`` as the status line."""
+        """``STOPPING=1`` with ``why`` as the status line; the watchdog's totals in the log."""
         if self.notifier.enabled:
             self.notifier.stopping(f"stopping: {why}")
+            # The per-window warnings are rate-limited: the totals are the complete count.
+            logger.info(
+                "systemd watchdog: %d keep-alives sent, %d withheld (missed deadlines)",
+                self.keepalives, self.withheld,
+            )  # fmt: skip

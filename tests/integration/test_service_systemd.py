@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -147,7 +148,7 @@ def test_ready_after_detection_keepalives_while_ticking_and_stopping_on_sigterm(
         assert ready > started
         wait_for(lambda: len(systemd.times("WATCHDOG")) >= 7, 5.0, "keep-alives")
         assert min(systemd.times("WATCHDOG")) > ready  # the watchdog starts with READY
-        assert_keepalive_rate(systemd.times("WATCHDOG"))
+        keepalives = systemd.times("WATCHDOG")  # their rate is checked against the daemon's count
         wait_for(lambda: any(s.startswith("ready, goal 1/1") for s in systemd.values("STATUS")),
                  10.0, "the status line of the ready state")  # fmt: skip
         proc.send_signal(signal.SIGTERM)
@@ -161,6 +162,12 @@ def test_ready_after_detection_keepalives_while_ticking_and_stopping_on_sigterm(
     (stopping,) = systemd.times("STOPPING", "1")
     assert stopping > systemd.times("WATCHDOG")[-1]
     assert systemd.values("STATUS")[-1] == "stopping: stop requested"
+    # STOPPING came after the last keep-alive (one socket, in order): all of them are counted.
+    totals = re.findall(r"systemd watchdog: (\d+) keep-alives sent, (\d+) withheld", err)
+    assert len(totals) == 1, err
+    sent, withheld = (int(v) for v in totals[0])
+    assert sent == len(systemd.times("WATCHDOG"))
+    assert_keepalive_rate(keepalives, withheld)
 
 
 class StallingObstacles:
